@@ -180,15 +180,17 @@ def _iter_topic(path: Path, topic: str) -> tuple[int, list[tuple[int, bytes]]]:
     """(t0_wall_ns, [(log_time_ns, data)]) for one topic, from the index when the file is finished,
     else from a tolerant linear scan; raises RecordingError for an unknown topic."""
     _check_file(path)
-    if _finished_reader_summary(path) is not None:
+    summ = _finished_reader_summary(path)
+    if summ is not None:
+        if topic not in {c.topic for c in summ.channels.values()}:
+            raise RecordingError(f"{path}: no channel {topic!r}")
         with open(path, "rb") as f:
             reader = make_reader(f, validate_crcs=True)
-            summ = reader.get_summary()
-            assert summ is not None
-            if topic not in {c.topic for c in summ.channels.values()}:
-                raise RecordingError(f"{path}: no channel {topic!r}")
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            out = [(m.log_time, m.data) for _, _, m in reader.iter_messages(topics=[topic])]
+            try:
+                metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+                out = [(m.log_time, m.data) for _, _, m in reader.iter_messages(topics=[topic])]
+            except _TORN as e:
+                raise RecordingError(f"{path}: corrupt recording ({_describe(e)})") from None
         return _t0_from_metadata(path, metadata), out
     scan = _TolerantScan(path)
     channel_ids: set[int] = set()
