@@ -140,10 +140,13 @@ class Recorder:
 
     Payloads are handed over by reference (a JSON dict is copied shallowly, a protobuf message
     not at all) and serialised later on the writer thread: do not mutate them after ``write_*``.
+    ``max_queue``: queued items at which ``write_*`` waits for the writer (backpressure; nothing
+    is ever dropped). The backlog is lost on SIGKILL too, so keep it well under a second of writer
+    throughput (~70k JSON msg/s here).
     """
 
     def __init__(
-        self, path: Path, t0_wall_ns: int, *, flush_period_s: float = 1.0, max_queue: int = 100_000
+        self, path: Path, t0_wall_ns: int, *, flush_period_s: float = 1.0, max_queue: int = 50_000
     ) -> None:
         path = Path(path)
         if path.suffix != ".mcap":
@@ -170,13 +173,13 @@ class Recorder:
         self._sequence: dict[int, int] = {}
         self._schema_ids: dict[tuple[str, bytes], int] = {}
 
+        if not callable(getattr(Writer, "flush", None)):
+            raise RecordingError(f"{self.partial_path}: mcap>=1.6 needed (Writer.flush)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self._file = open(self.partial_path, "wb")  # noqa: SIM115 - closed by the writer thread
         except OSError as e:
             raise RecordingError(f"{self.partial_path}: cannot create: {e.strerror or e}") from None
-        if not callable(getattr(Writer, "flush", None)):
-            raise RecordingError(f"{self.partial_path}: mcap>=1.6 needed (Writer.flush)")
         self._writer = Writer(
             self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True
         )

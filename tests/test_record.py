@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from google.protobuf import descriptor_pool, message_factory
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.reader import make_reader
 from mcap.records import Chunk, Header
 from mcap.stream_reader import CRCValidationError, StreamReader
-from mcap_protobuf.decoder import DecoderFactory
 
 from hil.record import (
     PROFILE,
@@ -58,8 +59,8 @@ def _tf(i: int) -> FrameTransforms:
     return m
 
 
-def _record_sample(path: Path, n: int = 50, **kw: float) -> Path:
-    with Recorder(path, T0, **kw) as rec:
+def _record_sample(path: Path, n: int = 50) -> Path:
+    with Recorder(path, T0) as rec:
         rec.add_metadata("run", {"scenario": "dock.yaml", "seed": "7", "t0_wall_ns": str(T0)})
         rec.add_attachment("scenario.yaml", "application/yaml", b"duration: 1\n")
         rec.register_json("/sim/truth/state", "hil.TruthState", SCHEMA)
@@ -91,13 +92,18 @@ def test_roundtrip_json_and_foxglove_proto(tmp_path: Path) -> None:
     tfs = read_proto(final, "/tf", FrameTransforms)
     assert tfs[-1][1].transforms[0].translation.x == 49.0
 
-    # log_time = publish_time = t0 + sim_us*1000; the protobuf schema decodes with mcap-protobuf's
-    # decoder, i.e. the FileDescriptorSet is complete (foxglove deps included).
+    # log_time = publish_time = t0 + sim_us*1000; and the protobuf schema alone is enough to decode:
+    # a fresh descriptor pool built from the FileDescriptorSet (deps first, as pool.Add requires).
     with open(final, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         seen = 0
-        for schema, _channel, msg, decoded in reader.iter_decoded_messages(topics=["/tf"]):
+        for schema, _channel, msg in make_reader(f).iter_messages(topics=["/tf"]):
             assert schema is not None and schema.name == "foxglove.FrameTransforms"
+            assert schema.encoding == "protobuf" and _channel.message_encoding == "protobuf"
+            pool = descriptor_pool.DescriptorPool()
+            for fdp in FileDescriptorSet.FromString(schema.data).file:
+                pool.Add(fdp)
+            cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            decoded = cls.FromString(msg.data)
             i = int(decoded.transforms[0].translation.x)
             assert msg.log_time == msg.publish_time == T0 + i * 1000 * 1000
             seen += 1
@@ -213,7 +219,7 @@ def test_write_contract_errors(tmp_path: Path) -> None:
             rec.write_json("/j", -1, {})
         with pytest.raises(TypeError):
             rec.add_metadata("run", {"seed": 3})  # type: ignore[dict-item]
-        rec.write_json("/j", np.int64(5), {"a": 1})  # numpy ints are fine
+        rec.write_json("/j", np.int64(5), {"a": 1})  # type: ignore[arg-type]  # numpy ints are fine
     with pytest.raises(RecordingError, match="closed"):
         rec.write_json("/j", 0, {})
 
@@ -460,14 +466,30 @@ def _wait_for_progress(proc: subprocess.Popen[bytes], progress: Path, seconds: f
 @pytest.mark.timeout(60)
 def test_sigkill_leaves_recoverable_partial(tmp_path: Path) -> None:
     proc, out, progress = _spawn(tmp_path, "plain")
-    _wait_for_progress(proc, progress, 3.0)
+    partial = out.with_name(out.name + ".partial")
+    _wait_for_progress(proc, progress, 0.0)
+    # While the child runs, sample what is on disk: at every moment the .partial must hold all
+    # messages handed over up to ~1.2 s earlier (checks the flush timer at every phase, not only
+    # at the kill instant).
+    samples: list[tuple[int, int]] = []
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        time.sleep(0.2)
+        t = time.monotonic_ns()
+        samples.append((t, summary(partial).message_count))
     proc.send_signal(signal.SIGKILL)
     t_kill = time.monotonic_ns()
     proc.wait(10)
-    partial = out.with_name(out.name + ".partial")
     assert partial.exists() and not out.exists()
 
     rows = _progress(progress)
+    checked = 0
+    for t, on_disk in samples:
+        due = [sim for mono, sim in rows if mono <= t - 1_200_000_000]
+        if due:
+            assert on_disk >= max(due) // 1000 + 1, f"on disk {on_disk} msgs at {t}, due {max(due)} us"
+            checked += 1
+    assert checked >= 5
     required = max(sim for mono, sim in rows if mono <= t_kill - 1_200_000_000)
     rep = recover(partial, tmp_path / "recovered.mcap")
     assert rep.truncated and rep.channels == 1 and rep.metadata >= 2 and rep.attachments == 1
@@ -508,3 +530,19 @@ def test_stream_reader_sees_chunks(tmp_path: Path) -> None:
             r for r in StreamReader(io.BytesIO(f.read()), emit_chunks=True).records if isinstance(r, Chunk)
         ]
     assert chunks and all(c.compression == "zstd" and c.uncompressed_crc != 0 for c in chunks)
+
+
+@pytest.mark.timeout(60)
+def test_unclosed_recorder_is_finished_at_interpreter_exit(tmp_path: Path) -> None:
+    out = tmp_path / "exit.mcap"
+    code = (
+        "import sys; from pathlib import Path; from hil.record import Recorder\n"
+        f"r = Recorder(Path({str(out)!r}), 0)\n"
+        "r.register_json('/a', 'hil.A', {'type': 'object'})\n"
+        "for i in range(1000): r.write_json('/a', i, {'i': i})\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=30)
+    assert not out.with_name("exit.mcap.partial").exists()
+    s = summary(out)
+    assert s.finished and s.indexed and s.message_count == 1000
