@@ -36,6 +36,7 @@ from types import FrameType, TracebackType
 from typing import Any
 
 import numpy as np
+import orjson
 from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import Message
@@ -94,12 +95,12 @@ def _finite(obj: Any) -> Any:
 
 
 def encode_json(payload: Any) -> bytes:
-    """Compact UTF-8 JSON of ``payload`` (numpy and bytes handled, NaN/inf written as null)."""
-    try:
-        text = json.dumps(payload, default=json_default, allow_nan=False, separators=(",", ":"))
-    except ValueError:  # a non-finite float somewhere (rare): take the slow path
-        text = json.dumps(_finite(payload), default=json_default, allow_nan=False, separators=(",", ":"))
-    return text.encode()
+    """Compact UTF-8 JSON of ``payload`` (numpy and bytes handled, NaN/inf written as null).
+
+    orjson, not the standard library: encoding is the recorder's hottest path (thousands of messages per
+    sim second) and the standard encoder, holding the GIL on the writer thread, halved the loop's speed.
+    """
+    return orjson.dumps(payload, default=json_default, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def file_descriptor_set(message_type: type[Message]) -> bytes:

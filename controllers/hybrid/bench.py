@@ -1,0 +1,119 @@
+"""Timing of the online hybrid MPC per subsystem and solver, on seeded random feasible states.
+
+``bench_online`` returns a JSON-serialisable dict (times in microseconds, wall clock, this process):
+for each solver and subsystem the median and p99 of one step's solve (all admissible sequences for lon;
+one QP along the constant-mode sequence for lat/alt, as the controller does when lon keeps its mode).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.base import Reference
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.mpc import (
+    DEFAULT_SOLVER,
+    SOLVERS,
+    HybridMPC,
+    HybridSpecs,
+    MPCReference,
+    alt_reference,
+    build_specs,
+    lat_reference,
+    lon_reference,
+)
+from controllers.model import VehicleModel
+
+
+@dataclass(frozen=True)
+class Case:
+    """One random test state of a subsystem: state, current mode, mission reference, MPC reference."""
+
+    x0: np.ndarray
+    mode: Mode
+    ref: Reference
+    mref: MPCReference
+
+
+def random_case(subsystem: str, specs: HybridSpecs, rng: np.random.Generator) -> Case:
+    """Draw one state/reference near the operating envelope of ``subsystem`` (may be infeasible)."""
+    model, cfg, N = specs.model, specs.config, specs.lon.N
+    mode = Mode.PI if rng.random() < 0.5 else Mode.FF
+    if subsystem == "lon":
+        force = None if rng.random() < 0.2 else float(rng.uniform(0.2, 1.6))
+        ref = Reference(x=float(rng.uniform(-0.5, 0.05)), y=0.0, z=0.0, vx=float(rng.uniform(-0.2, 0.2)),
+                        force=force)
+        if mode is Mode.FF:
+            x0 = np.array([rng.uniform(-0.4, 0.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3),
+                           rng.uniform(-2.0, 2.0)])
+        else:
+            x0 = np.array([0.0, 0.0, rng.uniform(-np.pi / 12, -0.02), rng.uniform(-1.0, 1.0)])
+        return Case(x0, mode, ref, lon_reference(model, cfg, ref, x0, N))
+    if subsystem == "lat":
+        ref = Reference(x=0.0, y=float(rng.uniform(-0.5, 0.5)), z=0.0, vy=float(rng.uniform(-0.3, 0.3)))
+        x0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.3),
+                       rng.uniform(-2.0, 2.0)])
+        return Case(x0, mode, ref, lat_reference(model, cfg, ref, x0, N))
+    if subsystem == "alt":
+        ref = Reference(x=0.0, y=0.0, z=float(rng.uniform(-2.0, 0.0)), vz=float(rng.uniform(-0.3, 0.3)))
+        x0 = np.array([rng.uniform(-2.0, 0.0), rng.uniform(-1.0, 1.0)])
+        return Case(x0, mode, ref, alt_reference(model, cfg, ref, x0, N))
+    raise ValueError(f"unknown subsystem {subsystem!r}")
+
+
+def constant_sequence_index(mpc: HybridMPC, mode: Mode) -> int:
+    """Index of mode^N in the MPC's sequence list."""
+    return mpc.sequences.index((mode,) * mpc.spec.N)
+
+
+def solve_case(mpc: HybridMPC, case: Case) -> tuple[bool, float]:
+    """Solve one case as the controller would; returns (feasible, seconds)."""
+    idx = None if mpc.spec.name == "lon" else constant_sequence_index(mpc, case.mode)
+    t0 = time.perf_counter()
+    sol = mpc.solve(case.x0, case.mode, case.mref, idx)
+    return sol.feasible, time.perf_counter() - t0
+
+
+def feasible_cases(subsystem: str, specs: HybridSpecs, mpc: HybridMPC, n: int, seed: int) -> list[Case]:
+    """n seeded random cases for which the MPC is feasible (at most 50 n draws)."""
+    rng = np.random.default_rng(seed)
+    out: list[Case] = []
+    for _ in range(50 * n):
+        if len(out) >= n:
+            break
+        c = random_case(subsystem, specs, rng)
+        if solve_case(mpc, c)[0]:
+            out.append(c)
+    return out
+
+
+def bench_online(n_states: int, seed: int, model: VehicleModel | None = None) -> dict:
+    """Median and p99 step solve time (us) per subsystem and solver on n_states seeded feasible states."""
+    specs = build_specs(VehicleModel() if model is None else model)
+    result: dict = {"n_states": n_states, "seed": seed, "default_solver": DEFAULT_SOLVER, "solvers": {}}
+    ref_mpcs = {s: HybridMPC(getattr(specs, s), DEFAULT_SOLVER) for s in ("lon", "lat", "alt")}
+    cases = {s: feasible_cases(s, specs, ref_mpcs[s], n_states, seed) for s in ("lon", "lat", "alt")}
+    for solver in SOLVERS:
+        per: dict = {}
+        for sub in ("lon", "lat", "alt"):
+            mpc = HybridMPC(getattr(specs, sub), solver)
+            for c in cases[sub][:5]:
+                solve_case(mpc, c)  # warm-up
+            times, n_feas = [], 0
+            for c in cases[sub]:
+                ok, dt = solve_case(mpc, c)
+                times.append(dt)
+                n_feas += int(ok)
+            arr = np.array(times) * 1e6
+            per[sub] = {
+                "n": len(times),
+                "feasible": n_feas,
+                "median_us": float(np.median(arr)) if arr.size else float("nan"),
+                "p99_us": float(np.percentile(arr, 99)) if arr.size else float("nan"),
+            }
+        per["total_median_us"] = float(sum(per[s]["median_us"] for s in ("lon", "lat", "alt")))
+        result["solvers"][solver] = per
+    return result

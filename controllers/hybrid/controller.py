@@ -1,0 +1,151 @@
+"""``HybridOnline``: the paper's hybrid MPC, solved online, behind the ``Controller`` protocol.
+
+Per tick: the longitudinal mode comes from the guard map (Table I) on the tactile flag and the
+velocity; the lateral/altitude automata follow it through the auxiliary boolean. The longitudinal MPC
+enumerates its admissible sequences; lateral and altitude solve one QP each along the chosen
+longitudinal mode sequence (their mode is the auxiliary boolean, predicted to switch when lon docks).
+
+Frames: the input is in the surface frame (x towards the surface, NED/FRD), psi is the yaw of the body
+relative to it. theta/phi of the state are yaw-relative Euler angles, so they (and their rates) are
+rotated by -psi into the surface frame, and the commanded theta_r/phi_r are rotated back by psi
+(paper Sec. III-E); with psi = 0 both rotations are the identity.
+Thrust: (m g + T_r) / (cos phi cos theta) with the estimated attitude, cos product floored at cos^2(45 deg).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from controllers.base import ControlInput, ControlOutput
+from controllers.hybrid.automaton import Mode, aux_mode, next_mode
+from controllers.hybrid.mpc import (
+    DEFAULT_SOLVER,
+    HybridMPC,
+    MPCConfig,
+    build_specs,
+    alt_reference,
+    lat_reference,
+    lon_reference,
+)
+from controllers.model import VehicleModel
+
+
+def rotate_tilt(theta: float, phi: float, psi: float) -> tuple[float, float]:
+    """Rotate a (pitch, roll) tilt pair from the surface frame into a frame yawed by psi (rad).
+
+    Small-angle acceleration a = g [-theta, phi] rotates like a planar vector:
+    theta_b = cos(psi) theta - sin(psi) phi, phi_b = sin(psi) theta + cos(psi) phi.
+    """
+    c, s = math.cos(psi), math.sin(psi)
+    return c * theta - s * phi, s * theta + c * phi
+
+
+class HybridOnline:
+    """Online hybrid MPC controller (name "hybrid-online").
+
+    Parameters: ``model`` (defaults to the paper's figures), ``solver`` ('daqp' or 'osqp'),
+    ``config`` (weights and limits). Building takes about a second (LQR + MPI sets + QP matrices).
+    """
+
+    name = "hybrid-online"
+
+    def __init__(
+        self, model: VehicleModel | None = None, solver: str = DEFAULT_SOLVER, config: MPCConfig | None = None
+    ) -> None:
+        self.model = VehicleModel() if model is None else model
+        self.config = MPCConfig() if config is None else config
+        self.specs = build_specs(self.model, self.config)
+        self.solver = solver
+        self.lon = HybridMPC(self.specs.lon, solver)
+        self.lat = HybridMPC(self.specs.lat, solver)
+        self.alt = HybridMPC(self.specs.alt, solver)
+        self.mode = Mode.FF
+        self._xdot_prev = 0.0
+        self.n_nonfinite = 0
+        self.n_fallback = 0
+
+    def reset(self) -> None:
+        """Back to free flight, counters kept."""
+        self.mode = Mode.FF
+        self._xdot_prev = 0.0
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        """Compute the attitude/thrust setpoint for one tick (never raises on bad numbers)."""
+        t0 = time.perf_counter()
+        m = self.model
+        N = m.N
+        psi = float(inp.psi) if math.isfinite(inp.psi) else 0.0
+        x_lon = np.array(inp.x_lon, dtype=float).reshape(4)
+        x_lat = np.array(inp.x_lat, dtype=float).reshape(4)
+        x_alt = np.array(inp.x_alt, dtype=float).reshape(2)
+        # attitude into the surface frame (inverse of rotate_tilt)
+        x_lon[2], x_lat[2] = rotate_tilt(x_lon[2], x_lat[2], -psi)
+        x_lon[3], x_lat[3] = rotate_tilt(x_lon[3], x_lat[3], -psi)
+        finite_in = bool(np.all(np.isfinite(x_lon)) and np.all(np.isfinite(x_lat)) and np.all(np.isfinite(x_alt)))
+        if not finite_in:
+            self.n_nonfinite += 1
+        # guard map (Table I) on the tactile flag and xdot
+        xdot = float(x_lon[1])
+        self.mode = next_mode(self.mode, bool(inp.contact), xdot, self._xdot_prev, m.dx_min)
+        if math.isfinite(xdot):
+            self._xdot_prev = xdot
+        mode_lon = self.mode
+        if mode_lon is Mode.PI:
+            x_lon[0] = 0.0  # pinned in contact
+            x_lon[1] = 0.0
+        elif math.isfinite(x_lon[0]):
+            x_lon[0] = min(x_lon[0], 0.0)  # FF domain x <= 0
+        mode_aux = aux_mode(mode_lon)
+        ref = inp.ref
+        r_lon = lon_reference(m, self.config, ref, x_lon, N)
+        s_lon = self.lon.solve(x_lon, mode_lon, r_lon)
+        seq_idx = s_lon.sequence_index if s_lon.feasible else None
+        # lat/alt: along lon's chosen sequence (aux boolean), else their own current-mode sequences
+        r_lat = lat_reference(m, self.config, ref, x_lat, N)
+        s_lat = self.lat.solve(x_lat, mode_aux, r_lat, seq_idx)
+        if not s_lat.feasible and seq_idx is not None:
+            s_lat = self.lat.solve(x_lat, mode_aux, r_lat)
+        r_alt = alt_reference(m, self.config, ref, x_alt, N)
+        s_alt = self.alt.solve(x_alt, mode_aux, r_alt, seq_idx)
+        if not s_alt.feasible and seq_idx is not None:
+            s_alt = self.alt.solve(x_alt, mode_aux, r_alt)
+        feasible = s_lon.feasible and s_lat.feasible and s_alt.feasible
+        if not feasible:
+            self.n_fallback += 1
+        theta_r, phi_r = rotate_tilt(s_lon.u0, s_lat.u0, psi)
+        th_est = float(inp.x_lon[0 + 2]) if math.isfinite(inp.x_lon[2]) else 0.0
+        ph_est = float(inp.x_lat[2]) if math.isfinite(inp.x_lat[2]) else 0.0
+        tilt = max(math.cos(th_est) * math.cos(ph_est), math.cos(math.pi / 4) ** 2)
+        thrust = (m.m * m.g + s_alt.u0) / tilt
+        yaw = float(ref.yaw) if math.isfinite(ref.yaw) else psi
+        internals: dict[str, float] = {
+            "mode": 1.0 if mode_lon is Mode.PI else 0.0,
+            "cost_lon": s_lon.cost,
+            "cost_lat": s_lat.cost,
+            "cost_alt": s_alt.cost,
+            "sequence_index": float(s_lon.sequence_index),
+            "feasible": 1.0 if feasible else 0.0,
+            "feasible_lon": 1.0 if s_lon.feasible else 0.0,
+            "feasible_lat": 1.0 if s_lat.feasible else 0.0,
+            "feasible_alt": 1.0 if s_alt.feasible else 0.0,
+            "solve_time_lon": s_lon.solve_time,
+            "solve_time_lat": s_lat.solve_time,
+            "solve_time_alt": s_alt.solve_time,
+            "solve_time": time.perf_counter() - t0,
+            "n_fallback": float(self.n_fallback),
+            "n_nonfinite": float(self.n_nonfinite),
+            "theta_r": theta_r,
+            "phi_r": phi_r,
+            "T_r": s_alt.u0,
+        }
+        return ControlOutput(
+            roll=float(phi_r),
+            pitch=float(theta_r),
+            yaw=yaw,
+            thrust=float(thrust),
+            mode=str(mode_lon),
+            internals=internals,
+        )

@@ -1,0 +1,123 @@
+"""Vehicle model parameters for the hybrid MPC, in one place.
+
+Every number carries its source. Frame: the paper's, i.e. NED/FRD (x towards the surface, z down, pitch
+positive nose-up, so a forward push is theta < 0 and F_x ~= -m g theta).
+
+The identification step overrides the attitude model (1) per axis with a YAML file whose keys are the
+field names of :class:`VehicleModel` (flat mapping), e.g.::
+
+    b_pitch: 480.0      # b_{theta,theta}      [1/s^2]
+    bd_pitch: 58.0      # b_{thetadot,thetadot} [1/s]
+    c_pitch: 480.0      # c_{theta,theta^r}    [1/s^2]
+    b_roll: 410.0
+    bd_roll: 54.0
+    c_roll: 410.0
+
+Unknown keys raise ``ValueError`` naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """Parameters of the ASLquad hybrid model (paper Sec. II) and of the MPC sampling (Sec. IV)."""
+
+    # --- rigid body: paper Sec. II ("m = 0.65 kg", "l_a = 0.3 m"), g standard gravity
+    m: float = 0.65  # kg, overall mass (paper Sec. II)
+    g: float = 9.81  # m/s^2
+    l_a: float = 0.3  # m, arm length (paper Sec. II)
+    beta: float = 0.14  # rad, docking-mechanism angle in l_E = l_a sin(beta - theta) (paper Sec. II-B)
+    theta0: float = -0.035  # rad, typical docking pitch at which l_E is linearised (paper Sec. II-B)
+
+    # --- closed-loop attitude model (1): [l; ldot]' = [[0,1],[-b,-bd]][l; ldot] + [0; c] l_r
+    # pitch and roll: grey-box identification of the same lab's ASLquad (DESIGN.md Sec. 8)
+    b_pitch: float = 491.0  # 1/s^2, b_{theta,theta}
+    bd_pitch: float = 59.71  # 1/s,  b_{thetadot,thetadot}
+    c_pitch: float = 491.0  # 1/s^2, c_{theta,theta^r}
+    b_roll: float = 419.1  # 1/s^2, b_{phi,phi}
+    bd_roll: float = 54.9  # 1/s,  b_{phidot,phidot}
+    c_roll: float = 419.1  # 1/s^2, c_{phi,phi^r}
+    # yaw: no published figure; a plausible overdamped pair (poles ~ -1.1 and -18.9 1/s, unit DC gain).
+    # The MPC does not use it (yaw is tracked by the attitude loop); it is here for the simulator/estimator.
+    b_yaw: float = 100.0  # 1/s^2
+    bd_yaw: float = 20.0  # 1/s
+    c_yaw: float = 100.0  # 1/s^2
+
+    # --- linear drag / viscous friction coefficients of (3)-(5), 1/s
+    lambda_lon_ff: float = 1.25  # DESIGN.md Sec. 8 ("lambda_lon = lambda_lat = 1.25 1/s")
+    lambda_lat_ff: float = 1.25  # DESIGN.md Sec. 8
+    lambda_alt_ff: float = 1.25  # assumed equal to the horizontal drag (no published figure)
+    # In contact the pad slides on the surface: viscous friction adds to the aerodynamic drag, so
+    # lambda^PI > lambda^FF (paper: "adapted damping coefficient"). No figure is published; 4.0 1/s is
+    # an assumed value (pad-on-wall friction ~3x the aerodynamic drag) until identification replaces it.
+    lambda_lat_pi: float = 4.0
+    lambda_alt_pi: float = 4.0
+
+    # --- contact moment in G_lon^PI = [0, 0, 0, l_E/pitch_inertia]^T. The paper writes G = [0,0,0,l_E]
+    # (i.e. pitch_inertia = 1). Physically the moment divides by I_yy (0.007 kg m^2, DESIGN.md Sec. 8);
+    # set pitch_inertia: 0.007 in the YAML to use that. Units: kg m^2.
+    pitch_inertia: float = 1.0
+
+    # --- guard map / reset map (Table I, Sec. II-B)
+    dx_min: float = 0.05  # m/s, Delta x^min "close to zero tunable threshold" (assumed value)
+    restitution: float = 0.3  # -, coefficient of restitution of the rebound edge {FF,FF} (assumed)
+
+    # --- sampling and horizon (paper Sec. IV: "Ts = 0.02 s and N = 10")
+    Ts: float = 0.02  # s
+    N: int = 10
+
+    @property
+    def l_E(self) -> float:
+        """Lever arm of the contact force about the CoG, l_a sin(beta - theta0) in m (paper Sec. II-B)."""
+        return self.l_a * math.sin(self.beta - self.theta0)
+
+    @property
+    def hover_thrust(self) -> float:
+        """Hover thrust m g in N."""
+        return self.m * self.g
+
+    def attitude(self, axis: str) -> tuple[float, float, float]:
+        """(b, b_rate, c) of model (1) for axis 'pitch', 'roll' or 'yaw'."""
+        if axis not in ("pitch", "roll", "yaw"):
+            raise ValueError(f"unknown attitude axis {axis!r}")
+        return (getattr(self, f"b_{axis}"), getattr(self, f"bd_{axis}"), getattr(self, f"c_{axis}"))
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], base: VehicleModel | None = None) -> VehicleModel:
+        """Override ``base`` (defaults if None) with a flat mapping of field names; unknown key -> ValueError."""
+        names = {f.name: f for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in names:
+                raise ValueError(f"unknown VehicleModel key {key!r}")
+            if key == "N":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    raise ValueError(f"VehicleModel key 'N' must be a positive integer, got {value!r}")
+                kwargs[key] = value
+            else:
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise ValueError(f"VehicleModel key {key!r} must be a number, got {value!r}")
+                kwargs[key] = float(value)
+        return replace(base if base is not None else cls(), **kwargs)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> VehicleModel:
+        """Load overrides from a YAML file (flat mapping of field names); unknown key -> ValueError."""
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of VehicleModel keys")
+        return cls.from_mapping(data)
+
+    def to_yaml(self, path: str | Path) -> None:
+        """Write every field as a flat YAML mapping (round-trips through :meth:`from_yaml`)."""
+        with open(path, "w", encoding="utf-8") as fh:
+            yaml.safe_dump(asdict(self), fh, sort_keys=False)

@@ -1,0 +1,242 @@
+"""Checks on sim-time signals, and the run's verdict.
+
+A check reads the run's :class:`Trace` and gives a measured value, a bound and pass/fail. The verdict
+passes when every check passes and the run itself ended normally (the controller answered every tick
+within its deadline and did not exit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil import scenario as sc
+
+
+@dataclass
+class Trace:
+    """Signals sampled at the truth rate: time (s), CoG position/velocity (m, m/s, world), roll/pitch/yaw
+    (rad, NED/FRD), pad normal forces (N), the front pad's signed distance to the surface (m, the paper's
+    x), and the reference (world, N)."""
+
+    t: list[float] = field(default_factory=list)
+    pos: list[np.ndarray] = field(default_factory=list)
+    vel: list[np.ndarray] = field(default_factory=list)
+    rpy: list[tuple[float, float, float]] = field(default_factory=list)
+    touch: list[tuple[float, float]] = field(default_factory=list)
+    x_surface: list[float] = field(default_factory=list)
+    ref_pos: list[np.ndarray] = field(default_factory=list)
+    ref_force: list[float] = field(default_factory=list)
+    deadline_misses: int = 0
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The trace as numpy arrays (N samples; vectors N x 3)."""
+        return {
+            "t": np.asarray(self.t),
+            "pos": np.asarray(self.pos).reshape(-1, 3),
+            "vel": np.asarray(self.vel).reshape(-1, 3),
+            "rpy": np.asarray(self.rpy).reshape(-1, 3),
+            "touch": np.asarray(self.touch).reshape(-1, 2),
+            "x_surface": np.asarray(self.x_surface, dtype=float),
+            "ref_pos": np.asarray(self.ref_pos).reshape(-1, 3),
+            "ref_force": np.asarray(self.ref_force, dtype=float),
+        }
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """One check's outcome: measured value and bound in ``unit``; ``passed``; a one-line detail."""
+
+    name: str
+    measured: float
+    bound: float
+    passed: bool
+    unit: str = ""
+    detail: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for k in ("measured", "bound"):
+            if not math.isfinite(d[k]):
+                d[k] = str(d[k])
+        return d
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The run's verdict: passed, and the reason when it did not (first failed check or run error)."""
+
+    passed: bool
+    reason: str
+    checks: list[CheckResult]
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.passed else 1
+
+
+def _contact(a: dict[str, np.ndarray]) -> np.ndarray:
+    return a["touch"].max(axis=1) > 0.0 if len(a["t"]) else np.zeros(0, bool)
+
+
+def _first_contact(a: dict[str, np.ndarray]) -> int | None:
+    idx = np.flatnonzero(_contact(a))
+    return int(idx[0]) if idx.size else None
+
+
+def _result(name: str, measured: float, bound: float, ok: bool, unit: str, detail: str = "") -> CheckResult:
+    return CheckResult(name, float(measured), float(bound), bool(ok), unit, detail)
+
+
+def _final_position(c: sc.FinalPosition, a: dict[str, np.ndarray], final_ref: np.ndarray) -> CheckResult:
+    target = np.array(c.target) if c.target is not None else final_ref
+    sel = a["t"] >= a["t"][-1] - c.over_s
+    err = float(np.linalg.norm(a["pos"][sel].mean(axis=0) - target))
+    return _result(
+        c.name or "final_position", err, c.tol_m, err <= c.tol_m, "m", f"target {np.round(target, 3)}"
+    )
+
+
+def _max_tilt(c: sc.MaxTilt, a: dict[str, np.ndarray]) -> CheckResult:
+    tilt = float(np.degrees(np.abs(a["rpy"][:, :2]).max()))
+    return _result(c.name or "max_tilt", tilt, c.bound_deg, tilt <= c.bound_deg, "deg")
+
+
+def _contact_established(c: sc.ContactEstablished, a: dict[str, np.ndarray]) -> CheckResult:
+    i = _first_contact(a)
+    t = math.inf if i is None else float(a["t"][i])
+    return _result(c.name or "contact_established", t, c.before_s, t < c.before_s, "s", "time of first touch")
+
+
+def _contact_speed(c: sc.ContactSpeed, a: dict[str, np.ndarray]) -> CheckResult:
+    i = _first_contact(a)
+    if i is None:
+        return _result(c.name or "contact_speed", math.inf, c.max_m_s, False, "m/s", "no contact")
+    # The speed just before the touch: the sample at contact already carries the impulse.
+    v = float(a["vel"][max(i - 1, 0), 0])
+    return _result(c.name or "contact_speed", v, c.max_m_s, v <= c.max_m_s, "m/s")
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs, end exclusive, of the True runs in ``mask``."""
+    if not mask.size:
+        return []
+    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def _docked_for(c: sc.DockedFor, a: dict[str, np.ndarray]) -> CheckResult:
+    dt = float(np.median(np.diff(a["t"]))) if len(a["t"]) > 1 else 0.0
+    longest = max(((e - s) * dt for s, e in _runs(_contact(a))), default=0.0)
+    return _result(
+        c.name or "docked_for", longest, c.min_s, longest >= c.min_s, "s", "longest unbroken contact"
+    )
+
+
+def _no_rebound(c: sc.NoRebound, a: dict[str, np.ndarray]) -> CheckResult:
+    i = _first_contact(a)
+    if i is None:
+        return _result(c.name or "no_rebound", math.inf, c.max_gap_m, False, "m", "no contact")
+    gap = float(max(0.0, -np.min(a["x_surface"][i:])))
+    return _result(
+        c.name or "no_rebound", gap, c.max_gap_m, gap <= c.max_gap_m, "m", "largest gap after touch"
+    )
+
+
+def _in_contact_after(a: dict[str, np.ndarray], settle_s: float) -> np.ndarray:
+    i = _first_contact(a)
+    mask = _contact(a)
+    if i is None:
+        return mask
+    return mask & (a["t"] >= a["t"][i] + settle_s)
+
+
+def _min_force(c: sc.MinForceInContact, a: dict[str, np.ndarray]) -> CheckResult:
+    sel = _in_contact_after(a, c.settle_s)
+    if not sel.any():
+        return _result(c.name or "min_force_in_contact", math.nan, c.bound_n, False, "N", "no contact")
+    f = float(a["touch"][sel, 0].min())
+    return _result(c.name or "min_force_in_contact", f, c.bound_n, f >= c.bound_n, "N")
+
+
+def _max_pitch(c: sc.MaxPitchInContact, a: dict[str, np.ndarray]) -> CheckResult:
+    sel = _contact(a)
+    if not sel.any():
+        return _result(c.name or "max_pitch_in_contact", math.nan, c.bound_rad, False, "rad", "no contact")
+    p = float(np.abs(a["rpy"][sel, 1]).max())
+    return _result(c.name or "max_pitch_in_contact", p, c.bound_rad, p <= c.bound_rad, "rad")
+
+
+def _position_rmse(c: sc.PositionRmse, a: dict[str, np.ndarray]) -> CheckResult:
+    sel = a["t"] >= c.from_s
+    e = float(np.sqrt(np.mean(np.sum((a["pos"][sel] - a["ref_pos"][sel]) ** 2, axis=1))))
+    return _result(c.name or "position_rmse", e, c.bound_m, e <= c.bound_m, "m")
+
+
+def _force_rmse(c: sc.ForceRmse, a: dict[str, np.ndarray]) -> CheckResult:
+    ref = a["ref_force"]
+    have = np.isfinite(ref)
+    changes = a["t"][1:][np.diff(np.nan_to_num(ref, nan=-1.0)) != 0]
+    settled = np.ones_like(have)
+    for tc in changes:
+        settled &= ~((a["t"] >= tc) & (a["t"] < tc + c.settle_s))
+    sel = have & settled & _in_contact_after(a, c.settle_s)
+    if not sel.any():
+        return _result(
+            c.name or "force_rmse", math.nan, c.bound_n, False, "N", "no force reference in contact"
+        )
+    e = float(np.sqrt(np.mean((a["touch"][sel, 0] - ref[sel]) ** 2)))
+    return _result(c.name or "force_rmse", e, c.bound_n, e <= c.bound_n, "N")
+
+
+def _contact_fraction(c: sc.ContactFraction, a: dict[str, np.ndarray]) -> CheckResult:
+    i = _first_contact(a)
+    frac = 0.0 if i is None else float(_contact(a)[i:].mean())
+    return _result(c.name or "contact_fraction", frac, c.min, frac >= c.min, "")
+
+
+def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[CheckResult]:
+    """Run every configured check on ``trace``."""
+    a = trace.arrays()
+    if not len(a["t"]):
+        return [_result(c.name or c.type, math.nan, math.nan, False, "", "no samples") for c in checks]
+    table: dict[type, Callable[[Any, dict[str, np.ndarray]], CheckResult]] = {
+        sc.MaxTilt: _max_tilt,
+        sc.ContactEstablished: _contact_established,
+        sc.ContactSpeed: _contact_speed,
+        sc.DockedFor: _docked_for,
+        sc.NoRebound: _no_rebound,
+        sc.MinForceInContact: _min_force,
+        sc.MaxPitchInContact: _max_pitch,
+        sc.PositionRmse: _position_rmse,
+        sc.ForceRmse: _force_rmse,
+        sc.ContactFraction: _contact_fraction,
+    }
+    out = []
+    for c in checks:
+        if isinstance(c, sc.FinalPosition):
+            out.append(_final_position(c, a, final_ref))
+        elif isinstance(c, sc.DeadlineMisses):
+            m = trace.deadline_misses
+            out.append(_result(c.name or "deadline_misses", m, c.max, m <= c.max, "ticks"))
+        else:
+            out.append(table[type(c)](c, a))
+    return out
+
+
+def verdict(results: list[CheckResult], run_error: str | None) -> Verdict:
+    """Pass only when the run ended normally and every check passed."""
+    if run_error:
+        return Verdict(False, run_error, results)
+    for r in results:
+        if not r.passed:
+            return Verdict(
+                False,
+                f"check {r.name} failed: measured {r.measured:.4g} {r.unit}, bound {r.bound:.4g}",
+                results,
+            )
+    return Verdict(True, "all checks passed", results)

@@ -1,0 +1,294 @@
+"""The MuJoCo plant: the ASLquad, its rotors, its emulated low-level attitude loop, drag, and the world.
+
+The vehicle is rigid-body MuJoCo; what a real autopilot would do below the attitude setpoint is emulated
+here so that the closed-loop attitude behaves like the paper's eq. (1):
+    lambda_ddot = -b * lambda - b_d * lambda_dot + c * lambda_ref   (lambda in roll, pitch, yaw)
+The loop computes the Euler accelerations eq. (1) asks for, turns them into body torques, mixes torques and
+total thrust into four rotor thrusts, and passes those through a first-order lag (different up and down
+time constants) and the rotors' thrust limits. With zero lag and no saturation the response is eq. (1).
+Angles handed in and out of the loop are in the wire's NED/FRD convention (pitch positive nose-up).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from hil.links.frames import quat_to_euler, quat_world_flu_to_ned_frd
+
+ASSET = "aslquad.xml"
+PAD_RADIUS_M = 0.015
+PAD_FRONT_X_M = 0.297  # body x of the front pad centre, as in aslquad.xml
+CONTACT_OFFSET_M = PAD_FRONT_X_M + PAD_RADIUS_M  # CoG to the front contact point along body x
+CONTACT_SOLREF = (0.03, 0.7)  # time constant (s), damping ratio: as the pads in aslquad.xml
+
+
+@dataclass(frozen=True)
+class AxisLoop:
+    """Closed-loop parameters of one attitude axis, eq. (1): b (1/s^2), b_d (1/s), c (1/s^2)."""
+
+    b: float
+    b_d: float
+    c: float
+
+
+@dataclass(frozen=True)
+class AttitudeLoop:
+    """The emulated autopilot's closed-loop attitude response: the plant's truth for eq. (1).
+
+    Roll and pitch are the ASLquad grey-box values of DESIGN §8; yaw is slower, as multirotor yaw is.
+    """
+
+    roll: AxisLoop = AxisLoop(419.1, 54.9, 419.1)
+    pitch: AxisLoop = AxisLoop(491.0, 59.71, 491.0)
+    yaw: AxisLoop = AxisLoop(100.0, 20.0, 100.0)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of the emulated vehicle (SI). Scenario ``vehicle:`` keys override these."""
+
+    mass_kg: float = 0.65
+    inertia_kgm2: tuple[float, float, float] = (0.007, 0.007, 0.012)
+    rotor_tau_up_s: float = 0.0125
+    rotor_tau_down_s: float = 0.025
+    rotor_max_thrust_n: float = 5.58  # 4 x 5.58 N = 3.5 m g
+    drag_per_s: tuple[float, float, float] = (1.25, 1.25, 1.25)  # linear drag lambda, world x, y, z
+    attitude: AttitudeLoop = field(default_factory=AttitudeLoop)
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A flat wall whose surface is the plane x = x_m (world), outward normal -x."""
+
+    x_m: float = 2.0
+    width_m: float = 6.0
+    height_m: float = 4.0
+    friction: float = 0.3
+
+
+@dataclass(frozen=True)
+class World:
+    """The world the vehicle flies in."""
+
+    wall: Wall | None = field(default_factory=Wall)
+
+    def surface_x(self) -> float | None:
+        """World x (m) of the inspected surface, the controller's a-priori geometry."""
+        return None if self.wall is None else self.wall.x_m
+
+
+@dataclass
+class Truth:
+    """The plant's true state at one instant (world frame, FLU body; SI)."""
+
+    t_us: int
+    pos: np.ndarray
+    quat: np.ndarray  # w, x, y, z, body FLU in world
+    vel: np.ndarray
+    angvel_body: np.ndarray  # FLU
+    rpy_ned: tuple[float, float, float]  # roll, pitch, yaw in the wire's NED/FRD convention
+    touch_n: tuple[float, float]  # front, back pad normal force
+    rotor_thrust_n: np.ndarray
+    accel_body: np.ndarray  # specific force, FLU
+    gyro_body: np.ndarray  # FLU
+    x_surface: float | None  # paper's x: front pad to surface (m), <= 0 in free flight
+
+    @property
+    def contact(self) -> bool:
+        """True while either pad is pressed against something."""
+        return max(self.touch_n) > 0.0
+
+
+def model_xml(world: World) -> str:
+    """The MJCF of the vehicle in ``world``, as compiled (also attached to the recording)."""
+    return _spec(world).to_xml()
+
+
+def _spec(world: World) -> mujoco.MjSpec:
+    text = resources.files("hil.assets").joinpath(ASSET).read_text()
+    spec = mujoco.MjSpec.from_string(text)
+    if world.wall is not None:
+        w = world.wall
+        g = spec.worldbody.add_geom()
+        g.name = "wall"
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = [0.05, w.width_m / 2, w.height_m / 2]
+        g.pos = [w.x_m + 0.05, 0.0, w.height_m / 2]
+        g.friction = [w.friction, 0.005, 0.0001]
+        g.solref = list(CONTACT_SOLREF)
+        g.contype = 1
+        g.conaffinity = 1
+        g.rgba = [0.75, 0.7, 0.6, 1.0]
+    return spec
+
+
+class Plant:
+    """The MuJoCo plant. Time advances only through :meth:`step`; it never reads the wall clock."""
+
+    def __init__(self, world: World, vehicle: VehicleParams, physics_dt_us: int = 1000) -> None:
+        self.world = world
+        self.vehicle = vehicle
+        self.dt_us = physics_dt_us
+        spec = _spec(world)
+        self.model = spec.compile()
+        self.model.opt.timestep = physics_dt_us * 1e-6
+        m = self.model
+        body = m.body("quad")
+        m.body_mass[body.id] = vehicle.mass_kg
+        m.body_inertia[body.id] = vehicle.inertia_kgm2
+        for i in range(4):
+            m.actuator_ctrlrange[i] = (0.0, vehicle.rotor_max_thrust_n)
+        self.data = mujoco.MjData(m)
+        self._body = body.id
+        self._pad_sites = (m.site("pad_front").id, m.site("pad_back").id)
+        self._pen_site = m.site("pen_tip").id
+        self._s_touch = (m.sensor("touch_front").adr[0], m.sensor("touch_back").adr[0])
+        self._s_acc = m.sensor("accel").adr[0]
+        self._s_gyro = m.sensor("gyro").adr[0]
+        self._mix_rows = [list(map(float, row)) for row in self._mixer_inverse()]
+        dt = physics_dt_us * 1e-6
+        self._alpha_up = 1.0 - math.exp(-dt / vehicle.rotor_tau_up_s) if vehicle.rotor_tau_up_s > 0 else 1.0
+        self._alpha_down = (
+            1.0 - math.exp(-dt / vehicle.rotor_tau_down_s) if vehicle.rotor_tau_down_s > 0 else 1.0
+        )
+        self._rotor = [0.0] * 4
+        self.t_us = 0
+        self.rotor_efficiency = [1.0] * 4  # thrust-loss faults scale a rotor's output
+        self.external_force = np.zeros(3)  # world-frame force (N) from gusts, wall turbulence
+        self.command = (0.0, 0.0, 0.0, vehicle.mass_kg * 9.81)
+
+    def _mixer_inverse(self) -> np.ndarray:
+        m = self.model
+        rows = np.zeros((4, 4))
+        for i in range(4):
+            sid = m.actuator_trnid[i, 0]
+            x, y, _ = m.site_pos[sid]
+            k = m.actuator_gear[i, 5]
+            rows[:, i] = (1.0, y, -x, k)  # thrust, roll, pitch, yaw torque (FLU) per newton of rotor i
+        return np.linalg.inv(rows)
+
+    def reset(self, pos_world: np.ndarray, yaw_rad: float = 0.0) -> None:
+        """Place the vehicle at rest, hovering, at ``pos_world`` (m) with yaw (rad, world, about +z)."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:3] = pos_world
+        self.data.qpos[3:7] = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+        hover = self.vehicle.mass_kg * 9.81
+        self._rotor = [hover / 4] * 4
+        # NED yaw is the negative of the world yaw about +z.
+        self.command = (0.0, 0.0, -yaw_rad, hover)
+        self.t_us = 0
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_command(self, roll: float, pitch: float, yaw: float, thrust_n: float) -> None:
+        """Attitude references (rad, NED/FRD Euler ZYX) and total thrust (N) for the emulated loop."""
+        self.command = (roll, pitch, yaw, thrust_n)
+
+    def step(self) -> None:
+        """Advance one physics step: attitude loop, mixer, rotor lag, drag, MuJoCo."""
+        d = self.data
+        v = self.vehicle
+        qp = d.qpos
+        roll, pitch, yaw = quat_to_euler((qp[3], qp[4], -qp[5], -qp[6]))  # FLU/world -> FRD/NED
+        w = d.qvel
+        p, q, r = float(w[3]), -float(w[4]), -float(w[5])  # body rates FLU -> FRD
+        sr, cr = math.sin(roll), math.cos(roll)
+        cp, tp = math.cos(pitch), math.tan(pitch)
+        droll = p + sr * tp * q + cr * tp * r
+        dpitch = cr * q - sr * r
+        dyaw = (sr * q + cr * r) / cp
+        rr, pr, yr, thrust = self.command
+        a = v.attitude
+        acc_roll = a.roll.c * rr - a.roll.b * roll - a.roll.b_d * droll
+        acc_pitch = a.pitch.c * pr - a.pitch.b * pitch - a.pitch.b_d * dpitch
+        # c*yr - b*yaw written so that the yaw error wraps at +-pi.
+        yerr = math.remainder(yr - yaw, 2 * math.pi)
+        acc_yaw = a.yaw.c * yerr + (a.yaw.c - a.yaw.b) * yaw - a.yaw.b_d * dyaw
+        # Body angular accelerations that realise those Euler accelerations (W^-1, dW/dt * w neglected).
+        wp = acc_roll - math.sin(pitch) * acc_yaw
+        wq = cr * acc_pitch + sr * cp * acc_yaw
+        wr = -sr * acc_pitch + cr * cp * acc_yaw
+        ix, iy, iz = v.inertia_kgm2
+        # Body torques (FRD), then to FLU (flip y, z), then the mixer: plain floats, this is the hot path.
+        tx = ix * wp + (iz - iy) * q * r
+        ty = -(iy * wq + (ix - iz) * p * r)
+        tz = -(iz * wr + (iy - ix) * p * q)
+        mi = self._mix_rows
+        fmax = v.rotor_max_thrust_n
+        rotor = self._rotor
+        eff = self.rotor_efficiency
+        for i in range(4):
+            row = mi[i]
+            c = row[0] * thrust + row[1] * tx + row[2] * ty + row[3] * tz
+            c = 0.0 if c < 0.0 else (fmax if c > fmax else c)
+            f = rotor[i]
+            f += (self._alpha_up if c > f else self._alpha_down) * (c - f)
+            rotor[i] = f
+            d.ctrl[i] = f * eff[i]
+        vel = d.qvel
+        m_kg = v.mass_kg
+        lx, ly, lz = v.drag_per_s
+        ef = self.external_force
+        xf = d.xfrc_applied[self._body]
+        xf[0] = -m_kg * lx * vel[0] + ef[0]
+        xf[1] = -m_kg * ly * vel[1] + ef[1]
+        xf[2] = -m_kg * lz * vel[2] + ef[2]
+        mujoco.mj_step(self.model, self.data)
+        self.t_us += self.dt_us
+
+    def pen_tip(self) -> np.ndarray:
+        """World position (m) of the pen tip."""
+        return self.data.site_xpos[self._pen_site].copy()
+
+    def truth(self) -> Truth:
+        """The true state now."""
+        d = self.data
+        pos = d.qpos[:3].copy()
+        quat = d.qpos[3:7].copy()
+        x_surface = None
+        sx = self.world.surface_x()
+        if sx is not None:
+            front = d.site_xpos[self._pad_sites[0]]
+            x_surface = float(front[0] + PAD_RADIUS_M - sx)
+        return Truth(
+            t_us=self.t_us,
+            pos=pos,
+            quat=quat,
+            vel=d.qvel[:3].copy(),
+            angvel_body=d.qvel[3:6].copy(),
+            rpy_ned=quat_to_euler(quat_world_flu_to_ned_frd(quat)),
+            touch_n=(float(d.sensordata[self._s_touch[0]]), float(d.sensordata[self._s_touch[1]])),
+            rotor_thrust_n=np.array(self._rotor) * np.array(self.rotor_efficiency),
+            accel_body=d.sensordata[self._s_acc : self._s_acc + 3].copy(),
+            gyro_body=d.sensordata[self._s_gyro : self._s_gyro + 3].copy(),
+            x_surface=x_surface,
+        )
+
+    def contact_wrench(self) -> np.ndarray:
+        """Total contact force (N, world) on the vehicle's pads from the world, and the torque about the CoG."""
+        m, d = self.model, self.data
+        total = np.zeros(6)
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if self._body not in (b1, b2):
+                continue
+            mujoco.mj_contactForce(m, d, i, f6)
+            frame = c.frame.reshape(3, 3)
+            f_world = frame.T @ f6[:3]
+            if b1 == self._body:
+                f_world = -f_world
+            total[:3] += f_world
+            total[3:] += np.cross(c.pos - d.qpos[:3], f_world)
+        return total
+
+
+def asset_path() -> Path:
+    """Path of the vehicle MJCF inside the package."""
+    return Path(str(resources.files("hil.assets").joinpath(ASSET)))

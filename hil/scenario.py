@@ -1,0 +1,313 @@
+"""Scenario files: YAML, validated with pydantic, errors as one line naming file, key and expectation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Vec3 = tuple[float, float, float]
+
+
+class ScenarioError(Exception):
+    """Bad scenario input; the message is one line: ``file: key: what was expected``."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class WallCfg(_Model):
+    """A flat wall; its surface is the plane x = x_m (world), outward normal -x."""
+
+    x_m: float = 2.0
+    width_m: float = Field(6.0, gt=0)
+    height_m: float = Field(4.0, gt=0)
+    friction: float = Field(0.3, ge=0)
+
+
+class WorldCfg(_Model):
+    wall: WallCfg | None = WallCfg()
+
+
+class VehicleCfg(_Model):
+    """Overrides of the emulated vehicle (hil.plant.VehicleParams); omitted keys keep their defaults."""
+
+    mass_kg: float | None = Field(None, gt=0)
+    rotor_tau_up_s: float | None = Field(None, ge=0)
+    rotor_tau_down_s: float | None = Field(None, ge=0)
+    rotor_max_thrust_n: float | None = Field(None, gt=0)
+    drag_per_s: Vec3 | None = None
+
+
+class StartCfg(_Model):
+    pos: Vec3 = (0.5, 0.0, 1.0)
+    yaw_deg: float = 0.0
+
+
+class HoverMission(_Model):
+    """Hold ``pos`` (world, m); the start position when omitted."""
+
+    pos: Vec3 | None = None
+
+
+class DockMission(_Model):
+    """Hover ``settle_s``, then approach the wall along +x at ``approach_speed_m_s`` to a CoG reference
+    ``push_past_m`` behind the surface (the paper: 5 cm), and stay. ``force_schedule`` lists
+    (time s, force N) pairs from which on the force reference F_x holds (output-feedback force tracking)."""
+
+    approach_speed_m_s: float = Field(0.25, gt=0, le=1.5)
+    push_past_m: float = Field(0.05, ge=0)
+    settle_s: float = Field(1.0, ge=0)
+    force_schedule: list[tuple[float, float]] = []
+
+
+class MissionCfg(_Model):
+    hover: HoverMission | None = None
+    dock: DockMission | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> MissionCfg:
+        given = [k for k in ("hover", "dock") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"exactly one mission kind expected (hover, dock), got {given or 'none'}")
+        return self
+
+
+class ClockCfg(_Model):
+    """``lockstep``: the plant waits for every answer (deterministic); ``realtime``: paced to the wall clock."""
+
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    deadline_s: float = Field(2.0, gt=0)
+    startup_timeout_s: float = Field(30.0, gt=0)
+    compute_delay_us: int = Field(1000, ge=0)
+
+
+class RatesCfg(_Model):
+    physics_hz: float = Field(1000.0, gt=0)
+    control_hz: float = Field(50.0, gt=0)
+    attitude_hz: float = Field(250.0, gt=0)
+    imu_hz: float = Field(250.0, gt=0)
+    mocap_hz: float = Field(100.0, gt=0)
+    tactile_hz: float = Field(100.0, gt=0)
+    truth_hz: float = Field(100.0, gt=0)
+
+
+class NoiseCfg(_Model):
+    mocap_pos_m: float = Field(0.0005, ge=0)
+    mocap_att_rad: float = Field(0.001, ge=0)
+    attitude_rad: float = Field(0.001, ge=0)
+    gyro_rad_s: float = Field(0.005, ge=0)
+    accel_m_s2: float = Field(0.05, ge=0)
+    tactile_n: float = Field(0.01, ge=0)
+
+
+class _Check(_Model):
+    name: str | None = None
+
+
+class FinalPosition(_Check):
+    """Mean position over the last ``over_s`` within ``tol_m`` of ``target`` (world; mission's final
+    reference when omitted)."""
+
+    type: Literal["final_position"]
+    target: Vec3 | None = None
+    tol_m: float = Field(0.1, gt=0)
+    over_s: float = Field(1.0, gt=0)
+
+
+class MaxTilt(_Check):
+    """Largest roll/pitch magnitude over the run, degrees."""
+
+    type: Literal["max_tilt"]
+    bound_deg: float = Field(20.0, gt=0)
+
+
+class DeadlineMisses(_Check):
+    """Control ticks the controller answered late or not at all."""
+
+    type: Literal["deadline_misses"]
+    max: int = Field(0, ge=0)
+
+
+class ContactEstablished(_Check):
+    """A pad touches the surface before ``before_s``."""
+
+    type: Literal["contact_established"]
+    before_s: float = Field(math.inf, gt=0)
+
+
+class ContactSpeed(_Check):
+    """Approach speed (m/s, along +x) at the first touch."""
+
+    type: Literal["contact_speed"]
+    max_m_s: float = Field(0.3, gt=0)
+
+
+class DockedFor(_Check):
+    """Longest unbroken contact (s)."""
+
+    type: Literal["docked_for"]
+    min_s: float = Field(5.0, gt=0)
+
+
+class NoRebound(_Check):
+    """After the first touch, the front pad never leaves the surface by more than ``max_gap_m``."""
+
+    type: Literal["no_rebound"]
+    max_gap_m: float = Field(0.01, gt=0)
+
+
+class MinForceInContact(_Check):
+    """Smallest pad normal force (N) over samples in contact, from ``settle_s`` after the first touch
+    (the paper's rule (11): F_x >= 0.2 N)."""
+
+    type: Literal["min_force_in_contact"]
+    bound_n: float = 0.2
+    settle_s: float = Field(0.3, ge=0)
+
+
+class MaxPitchInContact(_Check):
+    """Largest |pitch| (rad) over samples in contact (the paper's rule (12): pi/12)."""
+
+    type: Literal["max_pitch_in_contact"]
+    bound_rad: float = Field(math.pi / 12, gt=0)
+
+
+class PositionRmse(_Check):
+    """RMS distance (m) from the reference over the run after ``from_s``."""
+
+    type: Literal["position_rmse"]
+    bound_m: float = Field(0.05, gt=0)
+    from_s: float = Field(0.0, ge=0)
+
+
+class ForceRmse(_Check):
+    """RMS error (N) of the pad force against the force reference, in contact, after ``settle_s`` past
+    each change of the reference."""
+
+    type: Literal["force_rmse"]
+    bound_n: float = Field(0.1, gt=0)
+    settle_s: float = Field(1.0, ge=0)
+
+
+class ContactFraction(_Check):
+    """Fraction of samples in contact after the first touch."""
+
+    type: Literal["contact_fraction"]
+    min: float = Field(0.9, ge=0, le=1)
+
+
+CheckCfg = Annotated[
+    FinalPosition
+    | MaxTilt
+    | DeadlineMisses
+    | ContactEstablished
+    | ContactSpeed
+    | DockedFor
+    | NoRebound
+    | MinForceInContact
+    | MaxPitchInContact
+    | PositionRmse
+    | ForceRmse
+    | ContactFraction,
+    Field(discriminator="type"),
+]
+
+
+class Scenario(_Model):
+    """One HIL scenario: world, vehicle, start, mission, controller, clock, rates, duration, seed, checks."""
+
+    name: str
+    description: str = ""
+    seed: int = 0
+    duration_s: float = Field(gt=0)
+    world: WorldCfg = WorldCfg()
+    vehicle: VehicleCfg = VehicleCfg()
+    start: StartCfg = StartCfg()
+    mission: MissionCfg
+    controller: str | list[str] = "baseline"
+    clock: ClockCfg = ClockCfg()
+    rates: RatesCfg = RatesCfg()
+    noise: NoiseCfg = NoiseCfg()
+    checks: list[CheckCfg] = []
+
+
+def _describe(err: dict[str, Any], root: type[BaseModel]) -> str:
+    loc = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
+    key = ".".join(str(p) for p in loc) or "(top level)"
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        parent = _model_at(root, loc[:-1])
+        valid = ", ".join(parent.model_fields) if parent else "?"
+        return f"{key}: unknown key (expected one of: {valid})"
+    if kind == "missing":
+        return f"{key}: required key is missing"
+    if kind == "union_tag_invalid":
+        return f"{key}: {err['msg']}"
+    got = err.get("input")
+    got_s = "" if isinstance(got, dict | list) else f" (got {got!r})"
+    return f"{key}: {err['msg']}{got_s}"
+
+
+def _model_at(root: type[BaseModel], loc: list[Any]) -> type[BaseModel] | None:
+    model: Any = root
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if isinstance(model, type) and issubclass(model, BaseModel) and part in model.model_fields:
+            model = _unwrap(model.model_fields[part].annotation)
+        elif isinstance(part, str) and part in _CHECK_TYPES:
+            model = _CHECK_TYPES[part]
+        else:
+            return None
+    return model if isinstance(model, type) and issubclass(model, BaseModel) else None
+
+
+def _unwrap(ann: Any) -> Any:
+    for arg in getattr(ann, "__args__", ()) or ():
+        inner = _unwrap(arg)
+        if isinstance(inner, type) and issubclass(inner, BaseModel):
+            return inner
+    return ann
+
+
+_CHECK_TYPES: dict[str, type[BaseModel]] = {
+    c.model_fields["type"].annotation.__args__[0]: c  # type: ignore[union-attr]
+    for c in CheckCfg.__origin__.__args__  # type: ignore[attr-defined]
+}
+
+
+def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
+    """Validate already-parsed YAML ``data``; raises ScenarioError with one line on bad input."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: top level: expected a mapping of keys, got {type(data).__name__}")
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        errs = exc.errors()
+        more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
+        raise ScenarioError(f"{source}: {_describe(dict(errs[0]), Scenario)}{more}") from None
+
+
+def load_scenario(path: Path | str) -> Scenario:
+    """Load and validate a scenario YAML file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise ScenarioError(f"{p}: file not found (expected a scenario YAML file)") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise ScenarioError(
+            f"{p}: cannot read ({exc.__class__.__name__}); expected a scenario YAML file"
+        ) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark else "?"
+        raise ScenarioError(f"{p}: {where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    return parse_scenario(data, str(p))

@@ -1,0 +1,123 @@
+"""The recording's topics and the JSON schemas of the harness's own types (``hil.*``).
+
+Named here once so that the runner, the checks, ``hil review`` and the tests agree on them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hil.record import bytes_schema
+
+
+def _obj(props: dict[str, Any], title: str) -> dict[str, Any]:
+    return {"title": title, "type": "object", "properties": props}
+
+
+_NUM = {"type": "number"}
+_VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
+_STR = {"type": "string"}
+_INT = {"type": "integer"}
+_BOOL = {"type": "boolean"}
+
+MAVLINK_RAW = "/bus/mavlink/raw"
+TRUTH_POSE = "/sim/truth/pose"
+TRUTH_STATE = "/sim/truth/state"
+TF = "/tf"
+CONTACT_WRENCH = "/sim/contact/wrench"
+ACTUATOR = "/sim/actuator_applied"
+MODE = "/sim/mode"
+REFERENCE = "/sim/reference"
+SETPOINT = "/ctrl/setpoint"
+INTERNAL = "/ctrl/internal"
+LOG = "/log"
+ASSERTIONS = "/test/assertions"
+VERDICT = "/test/verdict"
+
+# topic -> (schema name, JSON schema)
+JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
+    MAVLINK_RAW: (
+        "hil.MavlinkRaw",
+        _obj(
+            {
+                "direction": {
+                    "type": "string",
+                    "enum": ["plant->ctrl", "ctrl->plant", "gcs->plant", "plant->gcs"],
+                },
+                "ok": _BOOL,
+                "msg": _STR,
+                "error": _STR,
+                "len": _INT,
+                "data": bytes_schema("the frame's bytes as sent or received"),
+            },
+            "A MAVLink frame as it crossed the wire",
+        ),
+    ),
+    TRUTH_STATE: (
+        "hil.TruthState",
+        _obj(
+            {
+                "pos": _VEC3,
+                "vel": _VEC3,
+                "quat_wxyz": {"type": "array", "items": _NUM},
+                "rpy_ned": _VEC3,
+                "angvel_flu": _VEC3,
+                "touch_n": {"type": "array", "items": _NUM},
+                "x_surface": _NUM,
+                "contact": _BOOL,
+            },
+            "Plant truth: world frame (z up), FLU body; rpy in NED/FRD; SI",
+        ),
+    ),
+    CONTACT_WRENCH: (
+        "hil.Wrench",
+        _obj({"force": _VEC3, "torque": _VEC3}, "Contact force (N, world) and torque about the CoG (N m)"),
+    ),
+    ACTUATOR: (
+        "hil.ActuatorApplied",
+        _obj(
+            {
+                "rotor_thrust_n": {"type": "array", "items": _NUM},
+                "roll_ref": _NUM,
+                "pitch_ref": _NUM,
+                "yaw_ref": _NUM,
+                "thrust_ref_n": _NUM,
+            },
+            "What the plant applied: rotor thrusts and the attitude/thrust references in force",
+        ),
+    ),
+    MODE: ("hil.Mode", _obj({"mode": _STR, "x_surface": _NUM}, "True contact mode: FF or PI")),
+    REFERENCE: (
+        "hil.Reference",
+        _obj(
+            {"pos": _VEC3, "vel": _VEC3, "yaw": _NUM, "force_n": {"type": ["number", "null"]}},
+            "Mission reference (world frame, SI)",
+        ),
+    ),
+    SETPOINT: (
+        "hil.AttitudeSetpoint",
+        _obj(
+            {"tick_ms": _INT, "apply_us": _INT, "roll": _NUM, "pitch": _NUM, "yaw": _NUM, "thrust_n": _NUM},
+            "Controller setpoint (rad NED/FRD, N) and when it takes effect",
+        ),
+    ),
+    INTERNAL: ("hil.ControllerInternal", _obj({}, "Controller internals (DEBUG_FLOAT_ARRAY CTRL, by field)")),
+    ASSERTIONS: (
+        "hil.CheckResult",
+        _obj(
+            {"name": _STR, "measured": {}, "bound": {}, "passed": _BOOL, "unit": _STR, "detail": _STR},
+            "One check: measured value, bound, pass/fail",
+        ),
+    ),
+    VERDICT: ("hil.Verdict", _obj({"passed": _BOOL, "reason": _STR, "exit_code": _INT}, "Run verdict")),
+}
+
+
+def mavlink_topic(msg_type: str) -> str:
+    """The decoded topic of a MAVLink message type, e.g. ``/bus/mavlink/HEARTBEAT``."""
+    return f"/bus/mavlink/{msg_type}"
+
+
+def mavlink_schema(msg_type: str) -> tuple[str, dict[str, Any]]:
+    """Schema of a decoded MAVLink message (pymavlink's field names and units)."""
+    return f"hil.mavlink.{msg_type}", _obj({"direction": _STR}, f"MAVLink {msg_type}, decoded by pymavlink")

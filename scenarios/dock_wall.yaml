@@ -1,0 +1,17 @@
+# Start 1.5 m from the wall, approach, touch it at <= 0.3 m/s, stay docked 5 s.
+name: dock_wall
+description: Dock on a flat wall from 1.5 m and hold contact.
+seed: 1
+duration_s: 16
+world:
+  wall: {x_m: 2.312}          # the front pad starts 1.5 m from the surface
+start: {pos: [0.5, 0.0, 1.0]}
+mission:
+  dock: {approach_speed_m_s: 0.25, push_past_m: 0.05, settle_s: 1.0}
+controller: baseline
+checks:
+  - {type: contact_established, before_s: 9}
+  - {type: contact_speed, max_m_s: 0.3}
+  - {type: docked_for, min_s: 5}
+  - {type: max_tilt, bound_deg: 20}
+  - {type: deadline_misses, max: 0}
