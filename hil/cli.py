@@ -6,6 +6,7 @@ Exit codes: 0 every check passed, 1 a check failed (or the run ended in an error
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 import time
@@ -130,6 +131,10 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     return EXIT_PASS
 
 
+# Modules that add their own subcommand: each has ``register(subparsers)`` setting ``func(args, console)``.
+_COMMAND_MODULES: tuple[str, ...] = ()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hil", description="aerial-hil: HIL test harness for contact-inspection aerial robots"
@@ -158,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+    for name in _COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
     return p
 
 
