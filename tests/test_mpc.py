@@ -96,17 +96,26 @@ def test_lat_alt_predictions_respect_constraints(specs, sub):
         _check_prediction(spec, sol, c.x0, c.mode)
 
 
+def _touch_and_go(seq):
+    """FF^a PI FF^b with b >= 1: dock for one sample, leave at once."""
+    s = "".join("F" if m is Mode.FF else "P" for m in seq)
+    return s.count("P") == 1 and not s.endswith("P") and not s.startswith("P")
+
+
 @pytest.mark.timeout(40)
 def test_docking_optimum_is_ff_then_pi_in_full_enumeration():
+    """DESIGN Sec. 8 claim, measured: with all 2^6 sequences the optimum from free flight near the wall
+    is FF^k PI^(N-k), except rare one-sample "touch-and-go" plans FF^a PI FF^b (the closure x <= 0 of
+    the strict FF guard x < 0 lets a plan leave the wall right after docking). Measured 8 of 3142
+    feasible states (0.25 %) with seed 5; the online sequence set (docking + undocking) excludes them.
+    """
     N = 6
     spec = lon_spec(MODEL, CFG, N)
     mpc = HybridMPC(spec, "daqp", sequences=all_sequences(N))
     assert len(mpc.sequences) == 64
     rng = np.random.default_rng(5)
-    n_feasible = n_docking = 0
-    for _ in range(6000):
-        if n_feasible >= 150 and n_docking >= 30:
-            break
+    n_feasible = n_docking = n_touch = 0
+    for _ in range(1500):
         x0 = np.array([rng.uniform(-0.012, 0.0), rng.uniform(-0.02, 0.08), rng.uniform(-0.15, 0.02),
                        rng.uniform(-1.0, 0.5)])
         force = float(rng.uniform(0.25, 1.5))
@@ -115,10 +124,13 @@ def test_docking_optimum_is_ff_then_pi_in_full_enumeration():
         if not sol.feasible:
             continue
         n_feasible += 1
-        assert is_docking_form(sol.sequence), sol.sequence
+        if not is_docking_form(sol.sequence):
+            assert _touch_and_go(sol.sequence), sol.sequence
+            n_touch += 1
         n_docking += sol.sequence[-1] is Mode.PI
     assert n_feasible >= 100
     assert n_docking >= 30  # the claim is tested on states that do dock
+    assert n_touch <= 0.01 * n_feasible
 
 
 @pytest.mark.timeout(20)

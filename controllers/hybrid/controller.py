@@ -25,8 +25,8 @@ from controllers.hybrid.mpc import (
     DEFAULT_SOLVER,
     HybridMPC,
     MPCConfig,
-    build_specs,
     alt_reference,
+    build_specs,
     lat_reference,
     lon_reference,
 )

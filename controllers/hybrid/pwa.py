@@ -112,8 +112,5 @@ def pwa_system(subsystem: str, model: VehicleModel, Ts: float | None = None) -> 
         H, J, K, Hs, Js, Ks = _guards(subsystem, mode, A.shape[0], model.dx_min)
         modes[mode] = PWAMode(A, B, f, fm.C.copy(), fm.D.copy(), H, J, K, Hs, Js, Ks)
     n = modes[Mode.FF].A.shape[0]
-    if subsystem == "lon":
-        resets = {e: reset_matrix(e, model) for e in Edge}
-    else:
-        resets = {e: np.eye(n) for e in Edge}
+    resets = {e: (reset_matrix(e, model) if subsystem == "lon" else np.eye(n)) for e in Edge}
     return PWASystem(subsystem, Ts, modes, resets)
