@@ -61,8 +61,15 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
         ) as prog:
             task = prog.add_task(sc.name, total=sc.duration_s)
 
-            def progress(t: float, _total: float, task: int = task) -> None:
+            plain = not console.is_terminal and not args.quiet
+            wall_start = time.monotonic()
+
+            def progress(t: float, total: float, task: int = task, name: str = sc.name) -> None:
                 prog.update(task, completed=t)
+                if plain and abs(t - round(t)) < 1e-9:
+                    # Without a terminal (CI logs, pipes), a plain line per sim second instead of the bar.
+                    sys.stderr.write(f"[hil] {name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n")
+                    sys.stderr.flush()
 
             res = run(
                 sc,
@@ -175,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args, console))
     except (ScenarioError, RecordingError) as exc:
-        Console(stderr=True).print(f"error: {exc}", markup=False, highlight=False)
+        sys.stderr.write(f"error: {exc}\n")
         return EXIT_INPUT
     except KeyboardInterrupt:
         return EXIT_FAIL
