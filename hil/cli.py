@@ -33,7 +33,8 @@ def _print_result(console: Console, res: RunResult) -> None:
     colour = "green" if res.verdict.passed else "red"
     console.print(
         f"[{colour}]{'PASS' if res.verdict.passed else 'FAIL'}[/]: {res.verdict.reason}\n"
-        f"sim {res.sim_time_s:.2f} s, wall {res.wall_time_s:.2f} s, real-time factor {res.realtime_factor:.1f}x\n"
+        f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, real-time factor {res.realtime_factor:.1f}x "
+        f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
         f"recording: {res.recording}"
     )
 
@@ -64,11 +65,20 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
             plain = not console.is_terminal and not args.quiet
             wall_start = time.monotonic()
 
-            def progress(t: float, total: float, task: int = task, name: str = sc.name) -> None:
+            def progress(
+                t: float,
+                total: float,
+                task: int = task,
+                name: str = sc.name,
+                plain: bool = plain,
+                wall_start: float = wall_start,
+            ) -> None:
                 prog.update(task, completed=t)
                 if plain and abs(t - round(t)) < 1e-9:
                     # Without a terminal (CI logs, pipes), a plain line per sim second instead of the bar.
-                    sys.stderr.write(f"[hil] {name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n")
+                    sys.stderr.write(
+                        f"[hil] {name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n"
+                    )
                     sys.stderr.flush()
 
             res = run(
@@ -129,6 +139,7 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             "passed": res.verdict.passed,
             "sim_time_s": res.sim_time_s,
             "wall_time_s": res.wall_time_s,
+            "loop_wall_s": res.loop_wall_s,
             "realtime_factor": res.realtime_factor,
         }
     if args.json:

@@ -54,14 +54,17 @@ class Clock:
             elif ahead < -0.005:
                 self.stats.overruns += 1
 
+    def miss(self) -> None:
+        """Count a tick answered late or not at all."""
+        self.stats.misses += 1
+
     def wait_answer(self, poll: Callable[[float], bool], deadline_s: float | None = None) -> bool:
         """Lockstep: call ``poll(timeout_s)`` until it reports the tick's answer or the wall-clock deadline
-        passes (False). Real time: poll once without waiting; the latest setpoint stands."""
+        passes (False). Real time: poll once without waiting; the latest setpoint stands, and whether the
+        previous tick was answered in time is the caller's to count (:meth:`miss`)."""
         self.stats.ticks += 1
         if not self.lockstep:
-            answered = poll(0.0)
-            if not answered:
-                self.stats.misses += 1
+            poll(0.0)
             return True
         limit = time.monotonic() + (self.deadline_s if deadline_s is None else deadline_s)
         while True:

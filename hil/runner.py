@@ -60,9 +60,12 @@ class RunResult:
     controller_pid: int
     link_stats: dict[str, int] = field(default_factory=dict)
 
+    loop_wall_s: float = 0.0
+
     @property
     def realtime_factor(self) -> float:
-        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+        """Sim time over the wall time of the simulated loop (start-up and shut-down excluded)."""
+        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else math.inf
 
 
 @dataclass(frozen=True)
@@ -178,6 +181,8 @@ class Runner:
         self._decoded: set[str] = set()
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
         self._answered_ms = -1
+        self._answer_wall = 0.0
+        self.loop_wall_s = 0.0
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
         self.link: MavlinkEndpoint | None = None
@@ -299,7 +304,9 @@ class Runner:
                         "thrust_n": sp.thrust_n,
                     },
                 )
-                answered = answered or sp.t_ms == tick_ms or not self.lockstep
+                answered = answered or sp.t_ms == tick_ms
+                self._answered_ms = max(self._answered_ms, sp.t_ms)
+                self._answer_wall = time.monotonic()
             elif kind == "DEBUG_FLOAT_ARRAY" and f.msg.name == "CTRL":
                 assert self.rec is not None
                 self.rec.write_json(topics.INTERNAL, self.plant.t_us, protocol.decode_internals(f.msg))
@@ -493,13 +500,23 @@ class Runner:
             time.monotonic() - wall0,
             self.proc.pid if self.proc else -1,
             self.link.stats.as_dict(),
+            self.loop_wall_s,
         )
 
     def _loop(self, clock: Clock, t0_wall_us: int) -> str | None:
         assert self.link is not None
         end_us = int(round(self.sc.duration_s * 1e6))
-        plant = self.plant
         clock.start()
+        self._answer_wall = time.monotonic()
+        loop_start = time.monotonic()
+        try:
+            return self._steps(clock, t0_wall_us, end_us)
+        finally:
+            self.loop_wall_s = time.monotonic() - loop_start
+
+    def _steps(self, clock: Clock, t0_wall_us: int, end_us: int) -> str | None:
+        assert self.link is not None
+        plant = self.plant
         next_progress = 0
         while plant.t_us < end_us:
             t = plant.t_us
@@ -522,6 +539,15 @@ class Runner:
                 self.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
             if t % self.ctrl_period_us == 0:
                 tick_ms = t // 1000
+                if not clock.lockstep and t > 0:
+                    # Real time: the previous tick's answer must have come before this tick.
+                    if self._answered_ms < (t - self.ctrl_period_us) // 1000:
+                        clock.miss()
+                    if time.monotonic() - self._answer_wall > self.sc.clock.deadline_s:
+                        return (
+                            f"controller unresponsive: no setpoint for {self.sc.clock.deadline_s:g} s "
+                            f"of wall time at t={t / 1e6:.3f} s"
+                        )
                 self._send_tick(t, t0_wall_us)
                 err: list[str] = []
 

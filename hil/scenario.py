@@ -9,6 +9,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hil.excitation import ExcitationCfg
+
 Vec3 = tuple[float, float, float]
 
 
@@ -230,10 +232,14 @@ class Scenario(_Model):
     start: StartCfg = StartCfg()
     mission: MissionCfg
     controller: str | list[str] = "baseline"
+    # VehicleModel overrides (YAML, e.g. from `hil identify`) passed as --model to built-in controllers;
+    # a relative path is resolved against the scenario file's directory.
+    controller_model: str | None = None
     clock: ClockCfg = ClockCfg()
     rates: RatesCfg = RatesCfg()
     noise: NoiseCfg = NoiseCfg()
     checks: list[CheckCfg] = []
+    excitation: ExcitationCfg | None = None  # identification chirps on the attitude references
 
 
 def _describe(err: dict[str, Any], root: type[BaseModel]) -> str:

@@ -33,6 +33,7 @@ INTERNAL = "/ctrl/internal"
 LOG = "/log"
 ASSERTIONS = "/test/assertions"
 VERDICT = "/test/verdict"
+EXCITATION = "/sim/excitation"  # identification chirp (hil.excitation), registered when a run has one
 
 # topic -> (schema name, JSON schema)
 JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
