@@ -14,6 +14,7 @@ import textwrap
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -102,6 +103,7 @@ def _extreme_values(msg_name: str) -> list[dict[str, float]]:
     for pick in ("min", "max", "mid"):
         values: dict[str, float] = {}
         for s in sigs:
+            assert s.minimum is not None and s.maximum is not None, f"{msg_name}.{s.name} has no range"
             lo, hi = float(s.minimum), float(s.maximum)
             values[s.name] = {"min": lo, "max": hi, "mid": 0.0 if lo < 0 < hi else round((lo + hi) / 2)}[pick]
         sets.append(values)
@@ -135,12 +137,13 @@ def test_round_trip_every_frame_at_range_limits(msg_name: str, sim_time_us: int)
     pitch=st.floats(-3.2768, 3.2767),
     yaw=st.floats(-math.pi, math.pi - 1e-6),
     x=st.floats(-838.8608, 838.8607),
+    y=st.floats(-838.8608, 838.8607),
     z=st.floats(-838.8608, 838.8607),
     force=st.floats(-327.68, 327.67),
     t=st.integers(0, 2**40),
 )
 def test_round_trip_within_scale_property(
-    roll: float, pitch: float, yaw: float, x: float, z: float, force: float, t: int
+    roll: float, pitch: float, yaw: float, x: float, y: float, z: float, force: float, t: int
 ) -> None:
     link = CanLink(bus=open_bus("virtual", "prop"))
     link.time_reference_us = t
@@ -149,7 +152,7 @@ def test_round_trip_within_scale_property(
             link.decode(m)
             for m in [
                 encode_attitude(roll, pitch, yaw, t),
-                *encode_mocap_position(x, -x, z, t),
+                *encode_mocap_position(x, y, z, t),
                 encode_tactile("back", True, force, t),
             ]
         ]
@@ -159,10 +162,10 @@ def test_round_trip_within_scale_property(
         assert abs(att.signals["pitch_rad"] - pitch) <= 5e-5 + 1e-9
         assert abs(att.signals["yaw_rad"] - yaw) <= 5e-5 + 1e-9
         assert abs(xy.signals["x_m"] - x) <= 5e-5 + 1e-9
-        assert abs(xy.signals["y_m"] + x) <= 5e-5 + 1e-9
+        assert abs(xy.signals["y_m"] - y) <= 5e-5 + 1e-9
         assert abs(zz.signals["z_m"] - z) <= 5e-5 + 1e-9
         assert abs(tac.signals["force_n"] - force) <= 5e-3 + 1e-9
-        assert {f.sim_time_us for f in frames} == {t // 100 * 100}
+        assert {f.sim_time_us for f in (att, xy, zz, tac)} == {t // 100 * 100}
     finally:
         link.close()
 
@@ -505,9 +508,14 @@ def test_can_logger_process_records_our_frames_and_cantools_decodes_them(tmp_pat
         link.close()
     assert logger.returncode in (0, 130, -signal.SIGINT), rest
     db = cantools.database.load_file(str(DBC_PATH))
+    assert isinstance(db, cantools.database.can.Database)
     records = _read_log(log_path)
     assert len(records) == 21, log_path.read_text()
-    decoded = [(db.get_message_by_frame_id(fid).name, db.decode_message(fid, data)) for fid, data in records]
+    decoded: list[tuple[str, dict[str, Any]]] = []
+    for fid, data in records:
+        values = db.decode_message(fid, data)
+        assert isinstance(values, dict)
+        decoded.append((db.get_message_by_frame_id(fid).name, values))
     tactile = [s for n, s in decoded if n == "TACTILE_FRONT"]
     assert [s["force_n"] for s in tactile] == [0.5 * i for i in range(20)]
     assert [s["counter"] for s in tactile] == [i % 16 for i in range(20)]
@@ -531,7 +539,9 @@ def _has_vcan0() -> bool:
     return True
 
 
-@pytest.mark.skipif(not _has_vcan0(), reason="no vcan0 (kernel without vcan/AF_CAN, or interface not created)")
+@pytest.mark.skipif(
+    not _has_vcan0(), reason="no vcan0 (kernel without vcan/AF_CAN, or interface not created)"
+)
 def test_socketcan_vcan0_round_trip() -> None:
     tx = CanLink(bus=open_bus("socketcan", "vcan0"))
     rx = CanLink(bus=open_bus("socketcan", "vcan0"))
