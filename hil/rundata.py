@@ -29,8 +29,6 @@ from hil.scenario import Scenario, ScenarioError, parse_scenario
 FAULT_STATE = "/fault/state"
 CAN_RAW = "/bus/can/raw"
 INK = "/sim/ink"
-SCENE_STATIC = "/scene/static"
-SCENE_PATH = "/scene/reference_path"
 
 _ACTIVE_WORDS = {"start", "started", "begin", "active", "on", "injected", "true", "1"}
 _NAME_KEYS = ("name", "fault", "id", "label")
@@ -196,7 +194,9 @@ class Run:
         for t, d in self.rows(FAULT_STATE):
             name = next((str(d[k]) for k in _NAME_KEYS if d.get(k) not in (None, "")), "")
             if not name:
-                name = ":".join(str(d[k]) for k in ("target", "type") if d.get(k) not in (None, "")) or "fault"
+                name = (
+                    ":".join(str(d[k]) for k in ("target", "type") if d.get(k) not in (None, "")) or "fault"
+                )
             out.append((t / 1e6, name, _is_active(d), _detail(d)))
         return out
 

@@ -31,6 +31,7 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from hil import topics
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
+from hil.excitation import ExcitationHook
 from hil.links import protocol
 from hil.links.frames import world_to_ned
 from hil.links.udp import LOOPBACK, MavlinkEndpoint, Received
@@ -38,6 +39,7 @@ from hil.mission import Mission
 from hil.plant import CONTACT_OFFSET_M, AttitudeLoop, Plant, VehicleParams, Wall, World, model_xml
 from hil.record import Recorder
 from hil.scenario import Scenario, ScenarioError
+from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
 
 BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
@@ -78,8 +80,12 @@ class StartInfo:
     recording: Path
 
 
-def controller_command(spec: str | list[str], mavlink_url: str, config: Path) -> list[str]:
+def controller_command(
+    spec: str | list[str], mavlink_url: str, config: Path, model: Path | None = None
+) -> list[str]:
     """The argv of the controller: a built-in name, or any command line.
+
+    ``model``: a VehicleModel YAML (e.g. identified attitude parameters) handed to a built-in as ``--model``.
 
     A command line may use ``{mavlink_url}`` and ``{config}``; both are also in the environment as
     HIL_MAVLINK_URL and HIL_CONFIG. Raises ScenarioError when the program does not exist.
@@ -95,7 +101,7 @@ def controller_command(spec: str | list[str], mavlink_url: str, config: Path) ->
             mavlink_url,
             "--config",
             str(config),
-        ]
+        ] + ([] if model is None else ["--model", str(model)])
     argv = shlex.split(spec) if isinstance(spec, str) else list(spec)
     if not argv:
         raise ScenarioError(
@@ -191,6 +197,20 @@ class Runner:
         self.frame_filters: list[Callable[[SensorFrame], SensorFrame | None]] = []
         self.byte_filters: list[Callable[[str, bytes], bytes | None]] = []
         self.step_hooks: list[Callable[[Runner], None]] = []
+        if scenario.excitation is not None:
+            self.step_hooks.append(ExcitationHook(scenario.excitation))
+
+    def _controller_model(self) -> Path | None:
+        """The scenario's ``controller_model`` file, relative to the scenario file; ScenarioError if missing."""
+        name = self.sc.controller_model
+        if name is None:
+            return None
+        p = Path(name)
+        if not p.is_absolute() and self.scenario_path is not None:
+            p = Path(self.scenario_path).parent / p
+        if not p.is_file():
+            raise ScenarioError(f"controller_model: file {str(p)!r} not found (expected a VehicleModel YAML)")
+        return p.resolve()
 
     # -- recording helpers -------------------------------------------------------------------------
     def _register(self, rec: Recorder) -> None:
@@ -434,7 +454,7 @@ class Runner:
         )
         self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
         url = f"udp:{LOOPBACK}:{self.link.port}"
-        argv = controller_command(self.controller_spec, url, cfg_path)
+        argv = controller_command(self.controller_spec, url, cfg_path, self._controller_model())
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -473,6 +493,7 @@ class Runner:
                         "scenario.yaml", "application/yaml", Path(self.scenario_path).read_bytes()
                     )
                 rec.add_attachment("model.xml", "application/xml", model_xml(self.world).encode())
+                record_scene(rec, self.sc, self.mission)  # /scene/*, Foxglove layout (hil.scene)
                 self.plant.reset(np.array(self.sc.start.pos), math.radians(self.sc.start.yaw_deg))
                 self.log("info", f"controller: {shlex.join(argv)} (pid {self.proc.pid})")
                 run_error = self._connect(clock)
