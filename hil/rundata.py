@@ -345,3 +345,15 @@ def load(path: Path | str) -> Run:
         attachments=attachments,
         topics=found,
     )
+
+
+def trajectory_distance(a: Run, b: Run) -> tuple[np.ndarray, np.ndarray]:
+    """(t s, |pos_a - pos_b| m): the truth CoG positions compared on ``a``'s truth samples inside the
+    common time span, ``b`` linearly interpolated onto them. Empty arrays when either has no truth."""
+    ta, tb = a.truth(), b.truth()
+    if len(ta["t"]) == 0 or len(tb["t"]) < 2:
+        return np.zeros(0), np.zeros(0)
+    keep = (ta["t"] >= tb["t"][0]) & (ta["t"] <= tb["t"][-1])
+    t = ta["t"][keep]
+    pb = np.column_stack([np.interp(t, tb["t"], tb["pos"][:, i]) for i in range(3)])
+    return t, np.linalg.norm(ta["pos"][keep] - pb, axis=1)
