@@ -18,7 +18,8 @@ from rich.table import Table
 
 from hil.recording import RecordingError, recover
 from hil.runner import RunResult, check_table, run
-from hil.scenario import ScenarioError, load_scenario
+from hil.scenario import Scenario, ScenarioError, load_scenario
+from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
 EXIT_PASS, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
 
@@ -39,80 +40,93 @@ def _print_result(console: Console, res: RunResult) -> None:
     )
 
 
+def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenario) -> RunResult:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=args.quiet,
+    ) as prog:
+        task = prog.add_task(sc.name, total=sc.duration_s)
+        plain = not console.is_terminal and not args.quiet
+        wall_start = time.monotonic()
+
+        def progress(t: float, total: float) -> None:
+            prog.update(task, completed=t)
+            if plain and abs(t - round(t)) < 1e-9:
+                # Without a terminal (CI logs, pipes), a plain line per sim second instead of the bar.
+                sys.stderr.write(
+                    f"[hil] {sc.name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n"
+                )
+                sys.stderr.flush()
+
+        return run(
+            sc,
+            Path(args.out),
+            seed=args.seed,
+            clock_mode=args.clock,
+            controller=args.controller,
+            scenario_path=path,
+            on_progress=progress,
+        )
+
+
+def _passthrough(args: argparse.Namespace) -> list[str]:
+    out = ["--out", args.out]
+    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
+        if value is not None:
+            out += [flag, str(value)]
+    return out
+
+
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
     paths: list[Path] = []
     for p in args.scenarios:
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
-    scenarios = []
-    for path in paths:
-        scenarios.append((path, load_scenario(path)))  # every file is validated before anything runs
-    worst = EXIT_PASS
-    rows = []
+    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
     wall0 = time.monotonic()
-    for path, sc in scenarios:
-        with Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"),
-            TimeElapsedColumn(),
-            console=console,
-            transient=True,
-            disable=args.quiet,
-        ) as prog:
-            task = prog.add_task(sc.name, total=sc.duration_s)
+    entries: list[SuiteEntry] = []
+    if args.jobs > 1 and len(scenarios) > 1:
 
-            plain = not console.is_terminal and not args.quiet
-            wall_start = time.monotonic()
+        def done(e: SuiteEntry) -> None:
+            mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
+            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
 
-            def progress(
-                t: float,
-                total: float,
-                task: int = task,
-                name: str = sc.name,
-                plain: bool = plain,
-                wall_start: float = wall_start,
-            ) -> None:
-                prog.update(task, completed=t)
-                if plain and abs(t - round(t)) < 1e-9:
-                    # Without a terminal (CI logs, pipes), a plain line per sim second instead of the bar.
-                    sys.stderr.write(
-                        f"[hil] {name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n"
-                    )
-                    sys.stderr.flush()
-
-            res = run(
-                sc,
-                Path(args.out),
-                seed=args.seed,
-                clock_mode=args.clock,
-                controller=args.controller,
-                scenario_path=path,
-                on_progress=progress,
-            )
-        _print_result(console, res)
-        rows.append(res)
-        worst = max(worst, res.verdict.exit_code)
-    if len(rows) > 1:
+        entries = run_parallel(paths, args.jobs, _passthrough(args), done)
+    else:
+        for path, sc in scenarios:
+            res = _run_one(args, console, path, sc)
+            _print_result(console, res)
+            entries.append(SuiteEntry.from_result(path, res))
+    wall = time.monotonic() - wall0
+    if len(entries) > 1:
         t = Table(title="summary")
         for col in ("scenario", "verdict", "reason", "sim s", "wall s", "RTF"):
             t.add_column(col)
-        for r in rows:
+        for e in entries:
             t.add_row(
-                r.scenario,
-                "PASS" if r.verdict.passed else "FAIL",
-                r.verdict.reason,
-                f"{r.sim_time_s:.1f}",
-                f"{r.wall_time_s:.1f}",
-                f"{r.realtime_factor:.1f}",
+                e.scenario,
+                "PASS" if e.passed else "FAIL",
+                e.reason,
+                f"{e.sim_time_s:.1f}",
+                f"{e.wall_time_s:.1f}",
+                f"{e.realtime_factor:.1f}",
             )
         console.print(t)
-        sim = sum(r.sim_time_s for r in rows)
-        wall = time.monotonic() - wall0
+        sim = sum(e.sim_time_s for e in entries)
         console.print(
-            f"suite: {len(rows)} scenarios, sim {sim:.1f} s, wall {wall:.1f} s, real-time factor {sim / wall:.1f}x"
+            f"suite: {len(entries)} scenarios, {sum(e.passed for e in entries)} passed, sim {sim:.1f} s, "
+            f"wall {wall:.1f} s, real-time factor {sim / wall:.1f}x (--jobs {args.jobs})"
         )
-    return worst
+    if args.junit:
+        write_junit(entries, Path(args.junit))
+    if args.result_json:
+        write_results(entries, Path(args.result_json))
+    return max((e.exit_code for e in entries), default=EXIT_PASS)
 
 
 def cmd_recover(args: argparse.Namespace, console: Console) -> int:
@@ -167,6 +181,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--controller", help="built-in name (baseline, hybrid-online, hybrid-explicit) or a command line"
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
+    )
+    r.add_argument("--junit", help="write a JUnit XML report here")
+    r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")
     r.set_defaults(func=cmd_run)
     c = sub.add_parser("recover", help="rebuild an indexed MCAP file from a truncated one")
     c.add_argument("src")

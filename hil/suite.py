@@ -1,0 +1,133 @@
+"""A suite of scenario runs: results as data, parallel runs in separate processes, JUnit XML.
+
+Each run of a suite owns its ports (bound to port 0 per run) and its recording, so ``--jobs N`` simply
+runs N ``hil run`` processes side by side and collects their result files.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hil.runner import RunResult
+
+
+@dataclass
+class SuiteEntry:
+    """One scenario's outcome as the suite reports it (JSON-serialisable)."""
+
+    path: str
+    scenario: str
+    exit_code: int
+    passed: bool
+    reason: str
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    realtime_factor: float = 0.0
+    recording: str = ""
+    checks: list[dict[str, Any]] = field(default_factory=list)
+
+    @classmethod
+    def from_result(cls, path: Path, res: RunResult) -> SuiteEntry:
+        return cls(
+            str(path),
+            res.scenario,
+            res.verdict.exit_code,
+            res.verdict.passed,
+            res.verdict.reason,
+            res.sim_time_s,
+            res.wall_time_s,
+            res.realtime_factor,
+            str(res.recording),
+            [c.as_dict() for c in res.verdict.checks],
+        )
+
+
+def write_results(entries: list[SuiteEntry], path: Path) -> None:
+    """The entries as a JSON list (what ``--result-json`` writes)."""
+    path.write_text(json.dumps([asdict(e) for e in entries], indent=1))
+
+
+def run_parallel(
+    paths: list[Path],
+    jobs: int,
+    extra_args: list[str],
+    on_done: Callable[[SuiteEntry], None] | None = None,
+) -> list[SuiteEntry]:
+    """Run each scenario in its own ``hil run`` process, ``jobs`` at a time; results in input order."""
+    with tempfile.TemporaryDirectory(prefix="hil-suite-") as tmp:
+        pending = list(enumerate(paths))
+        running: dict[int, tuple[subprocess.Popen[bytes], Path, Path]] = {}
+        done: dict[int, SuiteEntry] = {}
+        while pending or running:
+            while pending and len(running) < jobs:
+                i, p = pending.pop(0)
+                out = Path(tmp) / f"{i}.json"
+                argv = [
+                    sys.executable,
+                    "-m",
+                    "hil.cli",
+                    "run",
+                    str(p),
+                    "-q",
+                    "--result-json",
+                    str(out),
+                    *extra_args,
+                ]
+                proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                running[i] = (proc, p, out)
+            for i, (proc, p, out) in list(running.items()):
+                code = proc.poll()
+                if code is None:
+                    continue
+                del running[i]
+                err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+                if out.exists():
+                    entry = SuiteEntry(**json.loads(out.read_text())[0])
+                else:
+                    last = err.splitlines()[-1] if err else f"hil run exited {code}"
+                    entry = SuiteEntry(str(p), p.stem, code if code in (1, 2) else 1, False, last)
+                done[i] = entry
+                if on_done is not None:
+                    on_done(entry)
+            time.sleep(0.05)
+    return [done[i] for i in range(len(paths))]
+
+
+def write_junit(entries: list[SuiteEntry], path: Path, suite_name: str = "aerial-hil") -> None:
+    """JUnit XML: one testcase per scenario; a failed check or run error is a <failure> naming it."""
+    root = ET.Element(
+        "testsuite",
+        name=suite_name,
+        tests=str(len(entries)),
+        failures=str(sum(1 for e in entries if e.exit_code == 1)),
+        errors=str(sum(1 for e in entries if e.exit_code not in (0, 1))),
+        time=f"{sum(e.wall_time_s for e in entries):.3f}",
+    )
+    for e in entries:
+        case = ET.SubElement(
+            root, "testcase", classname="scenarios", name=e.scenario, file=e.path, time=f"{e.wall_time_s:.3f}"
+        )
+        props = ET.SubElement(case, "properties")
+        for c in e.checks:
+            ET.SubElement(
+                props,
+                "property",
+                name=c["name"],
+                value=f"{c['measured']} (bound {c['bound']}, {'pass' if c['passed'] else 'FAIL'})",
+            )
+        if e.recording:
+            ET.SubElement(props, "property", name="recording", value=e.recording)
+        if e.exit_code == 1:
+            ET.SubElement(case, "failure", message=e.reason).text = e.reason
+        elif e.exit_code != 0:
+            ET.SubElement(case, "error", message=e.reason).text = e.reason
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
