@@ -164,7 +164,7 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 
 
 # Modules that add their own subcommand: each has ``register(subparsers)`` setting ``func(args, console)``.
-_COMMAND_MODULES: tuple[str, ...] = ()
+_COMMAND_MODULES: tuple[str, ...] = ("hil.review", "hil.export", "hil.report")
 
 
 def build_parser() -> argparse.ArgumentParser:
