@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from faults.spec import FAULT_CHECKS
 from hil import scenario as sc
 
 
@@ -31,7 +32,14 @@ class Trace:
     x_surface: list[float] = field(default_factory=list)
     ref_pos: list[np.ndarray] = field(default_factory=list)
     ref_force: list[float] = field(default_factory=list)
+    bounds: list[np.ndarray] = field(default_factory=list)  # vehicle bounding points, 6 x 3 per sample
+    ink: list[np.ndarray] = field(default_factory=list)  # pen tip (world) at samples with front-pad contact
+    ink_t: list[float] = field(default_factory=list)
     deadline_misses: int = 0
+    faults: Any = None  # faults.engine.FaultEvidence when the run has a fault engine
+    path: np.ndarray | None = None  # the mission's in-contact reference path (K x 3, world)
+    path_t0: float | None = None  # sim time (s) at which the path starts
+    obstacles: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (centre, half size)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The trace as numpy arrays (N samples; vectors N x 3)."""
@@ -44,6 +52,8 @@ class Trace:
             "x_surface": np.asarray(self.x_surface, dtype=float),
             "ref_pos": np.asarray(self.ref_pos).reshape(-1, 3),
             "ref_force": np.asarray(self.ref_force, dtype=float),
+            "bounds": np.asarray(self.bounds).reshape(-1, 6, 3),
+            "ink": np.asarray(self.ink).reshape(-1, 3),
         }
 
 
@@ -199,8 +209,101 @@ def _contact_fraction(c: sc.ContactFraction, a: dict[str, np.ndarray]) -> CheckR
     return _result(c.name or "contact_fraction", frac, c.min, frac >= c.min, "")
 
 
+def _tracking_rmse(c: sc.TrackingRmse, a: dict[str, np.ndarray], trace: Trace) -> CheckResult:
+    name = c.name or f"tracking_rmse_{''.join(c.axes)}"
+    sel = _contact(a) & (a["t"] >= (trace.path_t0 or 0.0))
+    if not sel.any():
+        return _result(name, math.nan, c.bound_m, False, "m", "no contact while on the path")
+    idx = ["xyz".index(ax) for ax in c.axes]
+    err = a["pos"][sel][:, idx] - a["ref_pos"][sel][:, idx]
+    per_axis = np.sqrt(np.mean(err**2, axis=0))
+    worst = float(per_axis.max())
+    detail = ", ".join(f"{ax}: {v:.4f} m" for ax, v in zip(c.axes, per_axis, strict=True))
+    return _result(name, worst, c.bound_m, worst <= c.bound_m, "m", f"worst axis; {detail}")
+
+
+def _dist_to_polyline(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance of each of ``points`` (N x d) to the polyline ``poly`` (K x d)."""
+    if len(poly) == 1:
+        return np.linalg.norm(points - poly[0], axis=1)
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+    t = np.clip(np.einsum("nkd,kd->nk", points[:, None, :] - a[None], ab) / denom, 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1)
+
+
+def _ink_rmse(c: sc.InkRmse, a: dict[str, np.ndarray], trace: Trace) -> CheckResult:
+    name = c.name or "ink_rmse"
+    if trace.path is None:
+        return _result(name, math.nan, c.bound_m, False, "m", "the mission has no path")
+    ink = a["ink"][:, 1:]
+    if trace.path_t0 is not None:
+        ink = a["ink"][np.asarray(trace.ink_t) >= trace.path_t0][:, 1:] if trace.ink_t else ink
+    if not len(ink):
+        return _result(name, math.nan, c.bound_m, False, "m", "no ink on the surface")
+    poly = trace.path[:, 1:]
+    rmse = float(np.sqrt(np.mean(_dist_to_polyline(ink, poly) ** 2)))
+    # Coverage: sample the reference every 5 mm and find the nearest ink.
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    samples = [poly[0]]
+    for p0, p1, ln in zip(poly[:-1], poly[1:], seg, strict=True):
+        n = max(1, int(ln / 0.005))
+        samples += [p0 + (p1 - p0) * k / n for k in range(1, n + 1)]
+    ref = np.asarray(samples)
+    near = np.array([np.min(np.linalg.norm(ink - r, axis=1)) for r in ref])
+    coverage = float(np.mean(near <= c.cover_m))
+    ok = rmse <= c.bound_m and coverage >= c.min_coverage
+    return _result(
+        name,
+        rmse,
+        c.bound_m,
+        ok,
+        "m",
+        f"coverage {coverage:.2%} of the path within {c.cover_m} m (min {c.min_coverage:.0%})",
+    )
+
+
+def _no_penetration(c: sc.NoPenetration, a: dict[str, np.ndarray], trace: Trace) -> CheckResult:
+    name = c.name or "no_penetration"
+    if not trace.obstacles:
+        return _result(name, math.nan, c.bound_m, False, "m", "the world has no obstacles")
+    worst = 0.0
+    pts = a["bounds"].reshape(-1, 3)
+    for centre, half in trace.obstacles:
+        depth = np.min(half - np.abs(pts - centre), axis=1)  # > 0 inside the box
+        worst = max(worst, float(depth.max()))
+    return _result(
+        name, worst, c.bound_m, worst <= c.bound_m, "m", "deepest bounding point inside a real obstacle"
+    )
+
+
+def _rebounded(c: sc.Rebounded, a: dict[str, np.ndarray]) -> CheckResult:
+    name = c.name or "rebounded"
+    i = _first_contact(a)
+    if i is None:
+        return _result(name, 0.0, c.min_gap_m, False, "m", "no contact")
+    after = a["x_surface"][i:]
+    j = int(np.argmin(after))
+    gap = float(max(0.0, -after[j]))
+    regained = bool(_contact(a)[i + j :].any())
+    ok = gap >= c.min_gap_m and regained
+    return _result(name, gap, c.min_gap_m, ok, "m", f"largest gap after touch; contact regained: {regained}")
+
+
+def _corridor(c: sc.Corridor, a: dict[str, np.ndarray]) -> CheckResult:
+    sel = a["t"] >= c.from_s
+    e = float(np.linalg.norm(a["pos"][sel] - a["ref_pos"][sel], axis=1).max())
+    return _result(
+        c.name or "corridor", e, c.bound_m, e <= c.bound_m, "m", "largest distance from the reference"
+    )
+
+
 def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[CheckResult]:
     """Run every configured check on ``trace``."""
+    if trace.faults is not None:  # a run with faults always checks that they took effect
+        checks = trace.faults.with_implicit_checks(checks)
     a = trace.arrays()
     if not len(a["t"]):
         return [_result(c.name or c.type, math.nan, math.nan, False, "", "no samples") for c in checks]
@@ -215,6 +318,13 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
         sc.PositionRmse: _position_rmse,
         sc.ForceRmse: _force_rmse,
         sc.ContactFraction: _contact_fraction,
+        sc.Rebounded: _rebounded,
+        sc.Corridor: _corridor,
+    }
+    with_trace: dict[type, Callable[[Any, dict[str, np.ndarray], Trace], CheckResult]] = {
+        sc.TrackingRmse: _tracking_rmse,
+        sc.InkRmse: _ink_rmse,
+        sc.NoPenetration: _no_penetration,
     }
     out = []
     for c in checks:
@@ -223,6 +333,12 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
         elif isinstance(c, sc.DeadlineMisses):
             m = trace.deadline_misses
             out.append(_result(c.name or "deadline_misses", m, c.max, m <= c.max, "ticks"))
+        elif isinstance(c, FAULT_CHECKS):
+            from faults.checks import evaluate_fault_check  # faults.checks imports this module
+
+            out.append(evaluate_fault_check(c, trace))
+        elif type(c) in with_trace:
+            out.append(with_trace[type(c)](c, a, trace))
         else:
             out.append(table[type(c)](c, a))
     return out
@@ -236,7 +352,8 @@ def verdict(results: list[CheckResult], run_error: str | None) -> Verdict:
         if not r.passed:
             return Verdict(
                 False,
-                f"check {r.name} failed: measured {r.measured:.4g} {r.unit}, bound {r.bound:.4g}",
+                f"check {r.name} failed: measured {r.measured:.4g} {r.unit}, bound {r.bound:.4g}"
+                + (f" ({r.detail})" if r.detail else ""),
                 results,
             )
     return Verdict(True, "all checks passed", results)

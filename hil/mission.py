@@ -1,4 +1,10 @@
-"""The mission reference the harness sends each tick: where the CoG should be, how fast, what force."""
+"""The mission reference the harness sends each tick: where the CoG should be, how fast, what force.
+
+Contact missions (dock, scan, write, slide) share one plan: hover ``settle_s``, approach the surface
+along +x at ``approach_speed_m_s`` while moving in y/z to the path's first point, dwell in contact, then
+follow the path on the surface at the mission's speed, with the CoG reference ``push_past_m`` behind the
+surface (the paper: "the x reference is always set 5 cm behind the environmental surface").
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.plant import CONTACT_OFFSET_M
-from hil.scenario import Scenario
+from hil.scenario import DockMission, Scenario
 
 
 @dataclass(frozen=True)
@@ -21,6 +27,49 @@ class MissionRef:
     force_n: float | None
 
 
+def text_strokes(text: str, height_m: float, font: str = "futural") -> list[np.ndarray]:
+    """Strokes of ``text`` in a Hershey font as (u, v) polylines in m: u along the line, v up, the
+    baseline at v = 0, capitals ``height_m`` tall."""
+    from HersheyFonts import HersheyFonts
+
+    f = HersheyFonts()
+    if font not in f.default_font_names:
+        raise ValueError(
+            f"mission.write.font: unknown Hershey font {font!r}; expected one of {', '.join(f.default_font_names)}"
+        )
+    f.load_default_font(font)
+    f.normalize_rendering(height_m)
+    out = []
+    for stroke in f.strokes_for_text(text):
+        pts = np.asarray(stroke, dtype=float)
+        if len(pts) >= 2:
+            out.append(pts)
+    if not out:
+        raise ValueError(f"mission.write.text: {text!r} has no strokes in font {font!r}")
+    v0 = min(float(s[:, 1].min()) for s in out)
+    return [s - np.array([0.0, v0]) for s in out]
+
+
+def _polyline(points: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Point at arc length ``s`` along ``points`` (K x d) and the unit tangent there."""
+    seg = np.diff(points, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate(([0.0], np.cumsum(lengths)))
+    if len(points) == 1 or s <= 0:
+        return points[0].copy(), np.zeros(points.shape[1])
+    if s >= cum[-1]:
+        return points[-1].copy(), np.zeros(points.shape[1])
+    i = int(np.searchsorted(cum, s, side="right") - 1)
+    while lengths[i] == 0.0:
+        i += 1
+    frac = (s - cum[i]) / lengths[i]
+    return points[i] + frac * seg[i], seg[i] / lengths[i]
+
+
+def _length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+
+
 class Mission:
     """Reference generator for a scenario's mission; a pure function of sim time."""
 
@@ -28,10 +77,51 @@ class Mission:
         self.sc = scenario
         self.start = np.array(scenario.start.pos, dtype=float)
         self.yaw = float(np.deg2rad(scenario.start.yaw_deg))
+        w = scenario.world
+        self.surface_x = w.wall.x_m if w.wall else (w.pipe_wall.x_m if w.pipe_wall else None)
         m = scenario.mission
-        self.surface_x = scenario.world.wall.x_m if scenario.world.wall else None
-        if m.dock is not None and self.surface_x is None:
-            raise ValueError("mission.dock needs world.wall")
+        self.dock: DockMission | None = None
+        self.path_yz: np.ndarray | None = None  # the in-contact path on the surface (world y, z)
+        self.speed = 0.0
+        self.force: float | None = None
+        self.dwell_s = 0.0
+        if m.dock is not None:
+            self.dock = m.dock
+        elif m.scan is not None:
+            c = m.scan
+            self.dock, self.speed, self.force, self.dwell_s = c.dock, c.speed_m_s, c.force_n, c.dwell_s
+            zs = np.arange(
+                c.z_m[0],
+                c.z_m[1] - 1e-9 * np.sign(c.z_m[1] - c.z_m[0]),
+                np.copysign(c.line_spacing_m, c.z_m[1] - c.z_m[0]),
+            )
+            zs = np.append(zs, c.z_m[1]) if not np.isclose(zs[-1], c.z_m[1]) else zs
+            pts = []
+            for k, z in enumerate(zs):
+                a, b = (c.y_m[0], c.y_m[1]) if k % 2 == 0 else (c.y_m[1], c.y_m[0])
+                pts += [(a, z), (b, z)]
+            self.path_yz = np.array(pts)
+        elif m.write is not None:
+            c = m.write
+            self.dock, self.speed, self.force, self.dwell_s = c.dock, c.speed_m_s, c.force_n, c.dwell_s
+            strokes = text_strokes(c.text, c.height_m, c.font)
+            # Text runs towards world -y (left to right as seen from the vehicle facing the wall).
+            yz = [np.column_stack((c.origin[0] - s[:, 0], c.origin[1] + s[:, 1])) for s in strokes]
+            self.path_yz = np.vstack(yz)
+        elif m.slide is not None:
+            c = m.slide
+            self.dock, self.speed, self.force, self.dwell_s = c.dock, c.speed_m_s, c.force_n, c.dwell_s
+            self.path_yz = np.array(c.waypoints, dtype=float)
+        if self.dock is not None and self.surface_x is None:
+            raise ValueError("a contact mission needs world.wall or world.pipe_wall")
+        if self.dock is not None:
+            d = self.dock
+            self.target_x = self.surface_x - CONTACT_OFFSET_M + d.push_past_m  # type: ignore[operator]
+            self.approach_s = max(0.0, self.target_x - self.start[0]) / d.approach_speed_m_s
+            self.path_t0 = d.settle_s + self.approach_s + self.dwell_s
+        self.waypoints = (
+            None if m.waypoints is None else np.vstack([self.start, np.array(m.waypoints.waypoints)])
+        )
 
     def reference(self, t_s: float) -> MissionRef:
         """The reference at sim time ``t_s`` (s)."""
@@ -39,23 +129,46 @@ class Mission:
         if m.hover is not None:
             pos = np.array(m.hover.pos, dtype=float) if m.hover.pos is not None else self.start
             return MissionRef(pos.copy(), np.zeros(3), self.yaw, None)
-        assert m.dock is not None and self.surface_x is not None
-        d = m.dock
-        target_x = self.surface_x - CONTACT_OFFSET_M + d.push_past_m
-        dist = target_x - self.start[0]
-        ramp = max(0.0, t_s - d.settle_s) * d.approach_speed_m_s
+        if self.waypoints is not None:
+            assert m.waypoints is not None
+            p, tangent = _polyline(self.waypoints, t_s * m.waypoints.speed_m_s)
+            return MissionRef(p, tangent * m.waypoints.speed_m_s, self.yaw, None)
+        assert self.dock is not None
+        d = self.dock
         pos = self.start.copy()
         vel = np.zeros(3)
-        if ramp < dist:
-            pos[0] += ramp
-            vel[0] = d.approach_speed_m_s if t_s > d.settle_s else 0.0
-        else:
-            pos[0] = target_x
-        force = None
+        first = self.path_yz[0] if self.path_yz is not None else self.start[1:]
+        tau = t_s - d.settle_s
+        if tau > 0 and tau < self.approach_s:
+            frac = tau / self.approach_s
+            pos[0] = self.start[0] + tau * d.approach_speed_m_s
+            pos[1:] = self.start[1:] + frac * (first - self.start[1:])
+            vel[0] = d.approach_speed_m_s
+            vel[1:] = (first - self.start[1:]) / self.approach_s
+        elif tau >= self.approach_s:
+            pos[0] = self.target_x
+            pos[1:] = first
+            if self.path_yz is not None and t_s > self.path_t0:
+                yz, tangent = _polyline(self.path_yz, (t_s - self.path_t0) * self.speed)
+                pos[1:] = yz
+                vel[1:] = tangent * self.speed
+        force = self.force
         for t_from, f in d.force_schedule:
             if t_s >= t_from:
                 force = f
         return MissionRef(pos, vel, self.yaw, force)
+
+    def path_world(self) -> np.ndarray | None:
+        """The in-contact reference path on the surface (K x 3, world, m), or None."""
+        if self.path_yz is None or self.surface_x is None:
+            return None
+        return np.column_stack((np.full(len(self.path_yz), self.surface_x), self.path_yz))
+
+    def path_end_s(self) -> float | None:
+        """Sim time (s) at which the path is finished, or None without a path."""
+        if self.path_yz is None:
+            return None
+        return self.path_t0 + _length(self.path_yz) / self.speed
 
     def final_position(self) -> np.ndarray:
         """The reference position at the end of the run."""

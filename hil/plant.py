@@ -73,14 +73,43 @@ class Wall:
 
 
 @dataclass(frozen=True)
+class PipeWall:
+    """A boiler pipe-wall: ``count`` vertical tubes whose front line is the plane x = x_m (world)."""
+
+    x_m: float = 2.0
+    tube_radius_m: float = 0.03
+    pitch_m: float = 0.065
+    count: int = 9
+    height_m: float = 3.0
+    friction: float = 0.6
+
+    def tube_y(self) -> np.ndarray:
+        """World y (m) of the tube axes, centred on y = 0."""
+        return (np.arange(self.count) - (self.count - 1) / 2) * self.pitch_m
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A box obstacle (world, m): centre and half sizes."""
+
+    center: tuple[float, float, float]
+    half_size: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
 class World:
-    """The world the vehicle flies in."""
+    """The world the vehicle flies in: one inspected surface (wall or pipe-wall) and obstacles."""
 
     wall: Wall | None = field(default_factory=Wall)
+    pipe_wall: PipeWall | None = None
+    obstacles: tuple[Obstacle, ...] = ()
 
     def surface_x(self) -> float | None:
-        """World x (m) of the inspected surface, the controller's a-priori geometry."""
-        return None if self.wall is None else self.wall.x_m
+        """World x (m) of the inspected surface (a pipe-wall's front line), the controller's a-priori
+        geometry."""
+        if self.wall is not None:
+            return self.wall.x_m
+        return None if self.pipe_wall is None else self.pipe_wall.x_m
 
 
 @dataclass
@@ -125,6 +154,28 @@ def _spec(world: World) -> mujoco.MjSpec:
         g.contype = 1
         g.conaffinity = 1
         g.rgba = [0.75, 0.7, 0.6, 1.0]
+    if world.pipe_wall is not None:
+        pw = world.pipe_wall
+        for i, y in enumerate(pw.tube_y()):
+            g = spec.worldbody.add_geom()
+            g.name = f"tube{i}"
+            g.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+            g.size = [pw.tube_radius_m, pw.height_m / 2, 0.0]
+            g.pos = [pw.x_m + pw.tube_radius_m, float(y), pw.height_m / 2]
+            g.friction = [pw.friction, 0.005, 0.0001]
+            g.solref = list(CONTACT_SOLREF)
+            g.contype = 1
+            g.conaffinity = 1
+            g.rgba = [0.45, 0.42, 0.4, 1.0]
+    for i, ob in enumerate(world.obstacles):
+        g = spec.worldbody.add_geom()
+        g.name = f"obstacle{i}"
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = list(ob.half_size)
+        g.pos = list(ob.center)
+        g.contype = 1
+        g.conaffinity = 1
+        g.rgba = [0.8, 0.2, 0.2, 1.0]
     return spec
 
 
@@ -148,6 +199,7 @@ class Plant:
         self._body = body.id
         self._pad_sites = (m.site("pad_front").id, m.site("pad_back").id)
         self._pen_site = m.site("pen_tip").id
+        self._bound_sites = [m.site(n).id for n in ("rotor0", "rotor1", "rotor2", "rotor3", "pad_front")]
         self._s_touch = (m.sensor("touch_front").adr[0], m.sensor("touch_back").adr[0])
         self._s_acc = m.sensor("accel").adr[0]
         self._s_gyro = m.sensor("gyro").adr[0]
@@ -244,6 +296,11 @@ class Plant:
     def pen_tip(self) -> np.ndarray:
         """World position (m) of the pen tip."""
         return self.data.site_xpos[self._pen_site].copy()
+
+    def vehicle_points(self) -> np.ndarray:
+        """World positions (m) of the points that bound the vehicle: CoG, rotor centres, pads (6 x 3)."""
+        d = self.data
+        return np.vstack([d.qpos[:3], d.site_xpos[self._bound_sites]])
 
     def truth(self) -> Truth:
         """The true state now."""

@@ -36,7 +36,17 @@ from hil.links import protocol
 from hil.links.frames import world_to_ned
 from hil.links.udp import LOOPBACK, MavlinkEndpoint, Received
 from hil.mission import Mission
-from hil.plant import CONTACT_OFFSET_M, AttitudeLoop, Plant, VehicleParams, Wall, World, model_xml
+from hil.plant import (
+    CONTACT_OFFSET_M,
+    AttitudeLoop,
+    Obstacle,
+    PipeWall,
+    Plant,
+    VehicleParams,
+    Wall,
+    World,
+    model_xml,
+)
 from hil.record import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
@@ -127,8 +137,12 @@ def _vehicle(sc: Scenario) -> VehicleParams:
 
 
 def _world(sc: Scenario) -> World:
-    w = sc.world.wall
-    return World(wall=None if w is None else Wall(w.x_m, w.width_m, w.height_m, w.friction))
+    w = sc.world
+    return World(
+        wall=None if w.wall is None else Wall(w.wall.x_m, w.wall.width_m, w.wall.height_m, w.wall.friction),
+        pipe_wall=None if w.pipe_wall is None else PipeWall(**w.pipe_wall.model_dump()),
+        obstacles=tuple(Obstacle(o.center, o.half_size) for o in w.obstacles),
+    )
 
 
 def _versions() -> str:
@@ -183,6 +197,9 @@ class Runner:
         )
         self.mission = Mission(scenario)
         self.trace = Trace()
+        self.trace.path = self.mission.path_world()
+        self.trace.path_t0 = self.mission.path_t0 if self.trace.path is not None else None
+        self.trace.obstacles = [(np.array(o.center), np.array(o.half_size)) for o in scenario.world.obstacles]
         self.log_lines: list[str] = []
         self._decoded: set[str] = set()
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
@@ -353,6 +370,12 @@ class Runner:
         self.trace.touch.append(tr.touch_n)
         self.trace.x_surface.append(math.nan if tr.x_surface is None else tr.x_surface)
         self.trace.ref_pos.append(ref.pos)
+        self.trace.bounds.append(p.vehicle_points())
+        if tr.touch_n[0] > 0.0:
+            pen = p.pen_tip()
+            self.trace.ink.append(pen)
+            self.trace.ink_t.append(t / 1e6)
+            self.rec.write_json(topics.INK, t, {"pos": pen, "force_n": tr.touch_n[0]})
         self.trace.ref_force.append(math.nan if ref.force_n is None else ref.force_n)
         pose = PoseInFrame()
         pose.timestamp.FromNanoseconds(t * 1000)
@@ -447,6 +470,14 @@ class Runner:
                     if surface is None
                     else {"type": "plane", "x_ned": surface, "normal_ned": [-1, 0, 0]},
                     "contact_offset_m": CONTACT_OFFSET_M,
+                    # Guard polyhedra (the paper's P_o: each obstacle grown by its margin), NED boxes.
+                    "guards_ned": [
+                        {
+                            "center": list(world_to_ned(np.array(o.center))),
+                            "half_size": [h + o.guard_margin_m for h in o.half_size],
+                        }
+                        for o in self.sc.world.obstacles
+                    ],
                     "control_period_s": self.ctrl_period_us / 1e6,
                     "lockstep": self.mode == "lockstep",
                 }

@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from faults.spec import DockedWithin, EstimatorError, FaultSpec, FaultTookEffect
 from hil.excitation import ExcitationCfg
 
 Vec3 = tuple[float, float, float]
@@ -31,8 +32,39 @@ class WallCfg(_Model):
     friction: float = Field(0.3, ge=0)
 
 
+class PipeWallCfg(_Model):
+    """A boiler pipe-wall: ``count`` vertical tubes side by side whose front line is the plane x = x_m
+    (world), centred on y = 0; rougher than a painted wall (``friction``)."""
+
+    x_m: float = 2.0
+    tube_radius_m: float = Field(0.03, gt=0)
+    pitch_m: float = Field(0.065, gt=0)
+    count: int = Field(9, ge=1)
+    height_m: float = Field(3.0, gt=0)
+    friction: float = Field(0.6, ge=0)
+
+
+class ObstacleCfg(_Model):
+    """A known box obstacle (world, m): centre and half sizes; the controller gets ``guard_margin_m``
+    added on every side as its guard polyhedron (the paper's P_o, larger than the obstacle)."""
+
+    center: Vec3
+    half_size: Vec3
+    guard_margin_m: float = Field(0.35, ge=0)
+
+
 class WorldCfg(_Model):
+    """The inspected surface (a flat wall or a pipe-wall, not both) and known obstacles."""
+
     wall: WallCfg | None = WallCfg()
+    pipe_wall: PipeWallCfg | None = None
+    obstacles: list[ObstacleCfg] = []
+
+    @model_validator(mode="after")
+    def _one_surface(self) -> WorldCfg:
+        if self.wall is not None and self.pipe_wall is not None:
+            raise ValueError("world: give either wall or pipe_wall (set wall: null for a pipe-wall)")
+        return self
 
 
 class VehicleCfg(_Model):
@@ -67,16 +99,81 @@ class DockMission(_Model):
     force_schedule: list[tuple[float, float]] = []
 
 
+class ScanMission(_Model):
+    """Dock at the first corner of a rectangle on the surface, then a raster scan of it in contact:
+    horizontal lines ``line_spacing_m`` apart at ``speed_m_s``, pressing with ``force_n``."""
+
+    dock: DockMission = DockMission()
+    y_m: tuple[float, float] = (0.5, -0.5)
+    z_m: tuple[float, float] = (1.3, 0.7)
+    line_spacing_m: float = Field(0.15, gt=0)
+    speed_m_s: float = Field(0.1, gt=0, le=0.5)
+    force_n: float = Field(0.5, ge=0)
+    dwell_s: float = Field(2.0, ge=0)
+
+
+class WriteMission(_Model):
+    """Dock, then write ``text`` on the surface with the pen in a Hershey stroke font: letters
+    ``height_m`` tall, starting at ``origin`` (world y, z of the first letter's baseline left end; text
+    runs towards world -y, i.e. left to right as seen from the vehicle). The pen stays on the surface
+    between strokes (a contact pen cannot lift without undocking); ink there is part of the reference."""
+
+    text: str = Field(min_length=1)
+    dock: DockMission = DockMission()
+    origin: tuple[float, float] = (0.45, 0.85)
+    height_m: float = Field(0.3, gt=0)
+    font: str = "futural"
+    speed_m_s: float = Field(0.06, gt=0, le=0.5)
+    force_n: float = Field(0.5, ge=0)
+    dwell_s: float = Field(2.0, ge=0)
+
+
+class SlideMission(_Model):
+    """Dock, then slide along the surface through the (y, z) ``waypoints`` (world, m) in contact."""
+
+    dock: DockMission = DockMission()
+    waypoints: list[tuple[float, float]] = Field(min_length=1)
+    speed_m_s: float = Field(0.08, gt=0, le=0.5)
+    force_n: float = Field(0.5, ge=0)
+    dwell_s: float = Field(2.0, ge=0)
+
+
+class WaypointMission(_Model):
+    """Fly through CoG ``waypoints`` (world, m) at ``speed_m_s``, then hold the last one."""
+
+    waypoints: list[Vec3] = Field(min_length=1)
+    speed_m_s: float = Field(0.3, gt=0, le=1.5)
+
+
+MISSION_KINDS = ("hover", "dock", "scan", "write", "slide", "waypoints")
+
+
 class MissionCfg(_Model):
     hover: HoverMission | None = None
     dock: DockMission | None = None
+    scan: ScanMission | None = None
+    write: WriteMission | None = None
+    slide: SlideMission | None = None
+    waypoints: WaypointMission | None = None
 
     @model_validator(mode="after")
     def _exactly_one(self) -> MissionCfg:
-        given = [k for k in ("hover", "dock") if getattr(self, k) is not None]
+        given = [k for k in MISSION_KINDS if getattr(self, k) is not None]
         if len(given) != 1:
-            raise ValueError(f"exactly one mission kind expected (hover, dock), got {given or 'none'}")
+            raise ValueError(
+                f"exactly one mission kind expected ({', '.join(MISSION_KINDS)}), got {given or 'none'}"
+            )
         return self
+
+
+class GcsCfg(_Model):
+    """The ground-station endpoint (hil.gcs): udp 127.0.0.1:``port`` (0: a free one, null: none);
+    ``wait_s``: hold sim time 0 up to this many wall seconds for a GCS HEARTBEAT; ``max_rtf``: cap a
+    lockstep run's speed (1 = real time) so a GCS can follow."""
+
+    port: int | None = Field(14550, ge=0, le=65535)
+    wait_s: float = Field(0.0, ge=0)
+    max_rtf: float | None = Field(None, gt=0)
 
 
 class ClockCfg(_Model):
@@ -203,6 +300,49 @@ class ContactFraction(_Check):
     min: float = Field(0.9, ge=0, le=1)
 
 
+class TrackingRmse(_Check):
+    """RMS error (m) of the CoG against the reference, per axis, over samples in contact after the
+    contact path starts (the paper's in-contact trajectory tracking); axes among x, y, z."""
+
+    type: Literal["tracking_rmse"]
+    axes: list[Literal["x", "y", "z"]] = ["y", "z"]
+    bound_m: float = Field(0.03, gt=0)
+
+
+class InkRmse(_Check):
+    """RMS distance (m) from every ink sample to the reference path on the surface, and the reference's
+    coverage: the fraction of the path within ``cover_m`` of some ink, which must be >= ``min_coverage``."""
+
+    type: Literal["ink_rmse"]
+    bound_m: float = Field(0.02, gt=0)
+    cover_m: float = Field(0.03, gt=0)
+    min_coverage: float = Field(0.9, ge=0, le=1)
+
+
+class NoPenetration(_Check):
+    """Largest penetration depth (m) of the vehicle's bounding points (CoG, rotors, pads) into each of the
+    world's real obstacles; 0 means none."""
+
+    type: Literal["no_penetration"]
+    bound_m: float = Field(0.0, ge=0)
+
+
+class Rebounded(_Check):
+    """The front pad left the surface by more than ``min_gap_m`` after the first touch (the rebound
+    edge {FF, FF} happened), and contact was regained afterwards."""
+
+    type: Literal["rebounded"]
+    min_gap_m: float = Field(0.01, gt=0)
+
+
+class Corridor(_Check):
+    """Largest distance (m) of the CoG from the reference position over the run after ``from_s``."""
+
+    type: Literal["corridor"]
+    bound_m: float = Field(0.2, gt=0)
+    from_s: float = Field(0.0, ge=0)
+
+
 CheckCfg = Annotated[
     FinalPosition
     | MaxTilt
@@ -215,7 +355,15 @@ CheckCfg = Annotated[
     | MaxPitchInContact
     | PositionRmse
     | ForceRmse
-    | ContactFraction,
+    | ContactFraction
+    | TrackingRmse
+    | InkRmse
+    | NoPenetration
+    | Rebounded
+    | Corridor
+    | FaultTookEffect
+    | EstimatorError
+    | DockedWithin,
     Field(discriminator="type"),
 ]
 
@@ -239,6 +387,8 @@ class Scenario(_Model):
     rates: RatesCfg = RatesCfg()
     noise: NoiseCfg = NoiseCfg()
     checks: list[CheckCfg] = []
+    faults: list[FaultSpec] = []  # faults.spec: target, type, trigger, end, params
+    gcs: GcsCfg = GcsCfg()
     excitation: ExcitationCfg | None = None  # identification chirps on the attitude references
 
 

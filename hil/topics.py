@@ -30,9 +30,11 @@ MODE = "/sim/mode"
 REFERENCE = "/sim/reference"
 SETPOINT = "/ctrl/setpoint"
 INTERNAL = "/ctrl/internal"
+INK = "/sim/ink"
 LOG = "/log"
 ASSERTIONS = "/test/assertions"
 VERDICT = "/test/verdict"
+FAULT_STATE = "/fault/state"  # faults.engine: every fault's start, end and effect counters
 EXCITATION = "/sim/excitation"  # identification chirp (hil.excitation), registered when a run has one
 
 # topic -> (schema name, JSON schema)
@@ -87,6 +89,13 @@ JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
             "What the plant applied: rotor thrusts and the attitude/thrust references in force",
         ),
     ),
+    INK: (
+        "hil.Ink",
+        _obj(
+            {"pos": _VEC3, "force_n": _NUM},
+            "Where the pen touches the surface (world, m) and the pad force (N)",
+        ),
+    ),
     MODE: ("hil.Mode", _obj({"mode": _STR, "x_surface": _NUM}, "True contact mode: FF or PI")),
     REFERENCE: (
         "hil.Reference",
@@ -108,6 +117,26 @@ JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
         _obj(
             {"name": _STR, "measured": {}, "bound": {}, "passed": _BOOL, "unit": _STR, "detail": _STR},
             "One check: measured value, bound, pass/fail",
+        ),
+    ),
+    FAULT_STATE: (
+        "hil.FaultState",
+        _obj(
+            {
+                "event": {"type": "string", "enum": ["start", "end", "summary"]},
+                "t_s": _NUM,
+                "fault": _STR,
+                "target": _STR,
+                "type": _STR,
+                "trigger": _STR,
+                "end": _STR,
+                "started_s": {"type": ["number", "null"]},
+                "ended_s": {"type": ["number", "null"]},
+                "end_reason": _STR,
+                "counters": {"type": "object", "additionalProperties": _NUM},
+                "took_effect": _BOOL,
+            },
+            "A fault's start/end (sim s) and its effect counters (frames suppressed, bytes altered, ...)",
         ),
     ),
     VERDICT: ("hil.Verdict", _obj({"passed": _BOOL, "reason": _STR, "exit_code": _INT}, "Run verdict")),

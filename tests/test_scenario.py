@@ -18,9 +18,15 @@ def test_shipped_scenarios_load(path: Path) -> None:
 @pytest.mark.parametrize(
     ("data", "expected"),
     [
-        ({**MINIMAL, "duraton_s": 3}, "duraton_s: unknown key (expected one of: name, description, seed, duration_s"),
+        (
+            {**MINIMAL, "duraton_s": 3},
+            "duraton_s: unknown key (expected one of: name, description, seed, duration_s",
+        ),
         ({**MINIMAL, "duration_s": "long"}, "duration_s: Input should be a valid number"),
-        ({**MINIMAL, "mission": {"dock": {"speed": 1}}}, "mission.dock.speed: unknown key (expected one of: approach_speed_m_s"),
+        (
+            {**MINIMAL, "mission": {"dock": {"speed": 1}}},
+            "mission.dock.speed: unknown key (expected one of: approach_speed_m_s",
+        ),
         ({**MINIMAL, "checks": [{"type": "max_tilt", "bound": 3}]}, "checks.0.max_tilt.bound: unknown key"),
         ({**MINIMAL, "checks": [{"type": "nope"}]}, "checks.0: Input tag 'nope'"),
         ({"name": "x", "mission": {"hover": {}}}, "duration_s: required key is missing"),
@@ -41,7 +47,10 @@ def test_bad_input_is_one_clear_line(data: object, expected: str) -> None:
         ("name: x\nduration_s: 1\nmission: {hover: {}}\nseeed: 3\n", "seeed: unknown key"),
         ("name: x\nduration_s: [1]\nmission: {hover: {}}\n", "duration_s: Input should be a valid number"),
         ("name: x\nduration_s: 1\nmission: {hover: {}\n", "not valid YAML"),
-        ("name: x\nduration_s: 1\nmission: {hover: {}}\ncontroller: no-such-controller-binary\n", "controller: command 'no-such-controller-binary' not found"),
+        (
+            "name: x\nduration_s: 1\nmission: {hover: {}}\ncontroller: no-such-controller-binary\n",
+            "controller: command 'no-such-controller-binary' not found",
+        ),
     ],
 )
 def test_hil_run_exits_2_on_bad_input(tmp_path: Path, content: str, expected: str) -> None:
