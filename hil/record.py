@@ -1,17 +1,29 @@
-"""The harness's MCAP recorder: one file per run, written on its own thread, crash-safe.
+"""The harness's MCAP recorder: one file per run, written by a separate writer process, crash-safe.
 
-The simulated loop calls :class:`Recorder` from its main thread. A call only checks its arguments
-and appends the object to a queue: serialisation (``json.dumps``, ``SerializeToString``),
-compression and I/O happen on the writer thread. The caller never reads the wall clock: a
-message's ``log_time = publish_time = t0_wall_ns + sim_time_us * 1000`` (DESIGN §2).
+The simulated loop calls :class:`Recorder` from its main thread. A call checks its arguments,
+serialises the message right away (orjson for JSON, ``SerializeToString`` for protobuf: ~1 us)
+and appends one compact binary record (kind, channel id, sim time, payload; see
+:mod:`hil.record_writer`) to an in-memory queue. A sender thread ships the queue to the writer
+process over a pipe in batches (when ~64 KiB or ~500 records are pending, at least every 50 ms, and
+on close): no per-message syscall, pickling or lock. The writer process (``python -m
+hil.record_writer``, a fresh interpreter) owns the mcap Writer, so chunk building, zstd and I/O
+run on another core and do not compete with the loop for the GIL. The caller never reads the wall
+clock: a message's ``log_time = publish_time = t0_wall_ns + sim_time_us * 1000`` (DESIGN §2).
 
-Crash safety (DESIGN §6): the file is written as ``NAME.mcap.partial`` and renamed on
-:meth:`Recorder.close`. The header is on disk as soon as the recorder starts; the first message
-forces a flush, so the schemas and channels registered before it are on disk right away; after
-that the writer thread finishes the open chunk and flushes the file about once per
-``flush_period_s`` of wall time. A SIGKILL therefore loses at most ~``flush_period_s`` (plus
-whatever backlog the queue held); :func:`hil.recording.recover` rebuilds an indexed file from what
-is left. SIGINT/SIGTERM finish the file (:meth:`Recorder.install_signal_handlers`).
+Crash safety (DESIGN §6): the file is written as ``NAME.mcap.partial`` and renamed when it is
+finished. The header is on disk before the constructor returns; the first message forces a flush,
+so the schemas and channels registered before it are on disk right away; after that the writer
+finishes the open chunk and flushes the file about once per ``flush_period_s`` of wall time.
+
+- :meth:`Recorder.close` (also at interpreter exit, on SIGINT/SIGTERM with
+  :meth:`Recorder.install_signal_handlers`, or when the context manager exits) sends the rest,
+  closes the pipe and waits for the writer to finish the file.
+- If the harness dies (SIGKILL, segfault), the writer sees EOF and still finishes the file with
+  everything handed over to it; only the records still queued in the harness (< ~50 ms) are lost.
+- The writer ignores SIGINT/SIGTERM (Ctrl-C signals the whole process group; the harness ends it by
+  closing the pipe). If it is SIGKILLed too (process-group kill), the ``.partial`` loses at most
+  ~``flush_period_s`` plus what was in flight, and :func:`hil.recording.recover` rebuilds an
+  indexed file from what is left.
 
 Reading helpers (``read_json``, ``summary``, ``recover``) live in :mod:`hil.recording` and are
 re-exported here.
@@ -19,15 +31,20 @@ re-exported here.
 
 from __future__ import annotations
 
+import _thread
 import atexit
 import base64
 import collections
+import contextlib
 import json
 import logging
 import math
 import operator
 import os
+import select
 import signal
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -40,8 +57,8 @@ import orjson
 from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import Message
-from mcap.writer import CompressionType, Writer
 
+from hil import record_writer as _wire
 from hil.recording import (
     RECORDING_METADATA,
     RecordingError,
@@ -55,10 +72,18 @@ from hil.recording import (
 
 log = logging.getLogger(__name__)
 
-PROFILE = "aerial-hil"
-_CHUNK_SIZE = 4 * 1024 * 1024  # large: chunks are cut by the flush timer, size only caps memory
-_POLL_S = 0.002  # writer-thread idle poll; bounds close() latency and adds nothing under load
-_STOP = object()
+PROFILE = _wire.PROFILE
+assert RECORDING_METADATA == _wire.RECORDING_METADATA
+_PACK = _wire.HEADER.pack
+_MSG, _CHANNEL, _METADATA, _ATTACHMENT = _wire.MSG, _wire.CHANNEL, _wire.METADATA, _wire.ATTACHMENT
+_BATCH_COST = 64 * 1024  # kick the sender when queued bytes + 128 per record reach this (~500 records)
+_RECORD_COST = 128
+_SEND_PERIOD_S = 0.05  # the sender ships whatever is queued at least this often
+_MAX_WRITE = 1 << 20  # bytes per os.write
+_START_TIMEOUT_S = 30.0
+_PKG_ROOT = str(Path(__file__).resolve().parents[1])
+_STOP = b""  # queue sentinel (a real record is never empty); compared by identity
+_F_SETPIPE_SZ = 1031  # Linux fcntl
 
 
 def bytes_schema(description: str = "") -> dict[str, str]:
@@ -98,7 +123,7 @@ def encode_json(payload: Any) -> bytes:
     """Compact UTF-8 JSON of ``payload`` (numpy and bytes handled, NaN/inf written as null).
 
     orjson, not the standard library: encoding is the recorder's hottest path (thousands of messages per
-    sim second) and the standard encoder, holding the GIL on the writer thread, halved the loop's speed.
+    sim second) and it runs on the caller's thread.
     """
     return orjson.dumps(payload, default=json_default, option=orjson.OPT_SERIALIZE_NUMPY)
 
@@ -123,8 +148,11 @@ def file_descriptor_set(message_type: type[Message]) -> bytes:
 
 @dataclass(frozen=True)
 class RecorderStats:
-    """Snapshot of the writer: ``bytes`` counts serialised message payloads; ``dropped`` is always
-    0 (the queue applies backpressure instead); ``errors`` counts payloads that failed to encode."""
+    """Snapshot of the recorder. ``messages``/``bytes``/``flushes`` are the writer process's counts
+    (exact after :meth:`Recorder.close`, as of its last flush before); ``bytes`` counts serialised
+    message payloads; ``dropped`` is always 0 (the queue applies backpressure instead); ``errors``
+    counts payloads that failed to encode plus records the writer could not apply; ``queued`` and
+    ``max_queued`` count records waiting in the harness for the sender thread."""
 
     messages: int
     bytes: int
@@ -137,17 +165,23 @@ class RecorderStats:
 
 
 class Recorder:
-    """MCAP writer of one run (see the module docstring for the time and flush contracts).
+    """MCAP recording of one run (see the module docstring for the process, time and flush contracts).
 
-    Payloads are handed over by reference (a JSON dict is copied shallowly, a protobuf message
-    not at all) and serialised later on the writer thread: do not mutate them after ``write_*``.
-    ``max_queue``: queued items at which ``write_*`` waits for the writer (backpressure; nothing
-    is ever dropped). The backlog is lost on SIGKILL too, so keep it well under a second of writer
-    throughput (~70k JSON msg/s here).
+    Payloads are serialised during ``write_*``: they may be mutated or reused right after the call.
+    A payload that cannot be serialised is dropped, counted and reported by :meth:`close`.
+    ``max_queue``: queued records at which ``write_*`` waits for the sender (backpressure; nothing
+    is ever dropped). ``close_timeout_s``: how long :meth:`close` waits for the writer process.
+    Calls may come from several threads; the recorder takes no lock on the write path.
     """
 
     def __init__(
-        self, path: Path, t0_wall_ns: int, *, flush_period_s: float = 1.0, max_queue: int = 50_000
+        self,
+        path: Path,
+        t0_wall_ns: int,
+        *,
+        flush_period_s: float = 1.0,
+        max_queue: int = 50_000,
+        close_timeout_s: float = 60.0,
     ) -> None:
         path = Path(path)
         if path.suffix != ".mcap":
@@ -156,49 +190,82 @@ class Recorder:
         self.partial_path = path.with_name(path.name + ".partial")
         self.t0_wall_ns = int(t0_wall_ns)
         self._flush_period_s = float(flush_period_s)
-        self._max_queue = int(max_queue)
+        self._max_queue = max(1, int(max_queue))
+        self._close_timeout_s = float(close_timeout_s)
         # collections.deque: append/popleft are atomic and take no Python-level lock, so a signal
-        # handler calling close() can never deadlock on a lock the interrupted caller holds.
-        self._queue: collections.deque[tuple[Any, ...]] = collections.deque()
+        # handler calling close() can never deadlock on a lock the interrupted caller holds, and the
+        # sender thread (its only consumer) never sees half a record.
+        self._queue: collections.deque[bytes] = collections.deque()
+        self._pend = _BATCH_COST  # >= threshold: the first record wakes the sender at once
         self._topics: dict[str, tuple[str, type[Message] | None]] = {}
+        self._json_ids: dict[str, int] = {}
+        self._proto_ids: dict[str, tuple[int, type[Message]]] = {}
         self._schemas_by_name: dict[str, bytes] = {}
+        self._blocked = False  # closing or failed: write_* take the slow path and raise
         self._closing = False
-        self._fatal: BaseException | None = None
+        self._fatal: str | None = None
         self._final: Path | None = None
+        self._result: dict[str, Any] | None = None  # the writer's DONE/FAIL report
+        self._close_error: str | None = None
         self._old_handlers: dict[int, Any] = {}
-        # writer-thread state (read by `stats` without a lock: int reads are atomic)
-        self._n_msgs = self._n_bytes = self._n_errors = self._max_queued = 0
-        self._n_waits = self._n_flushes = 0
+        self._n_errors = self._max_queued = self._n_waits = 0
         self._first_error = ""
-        self._channel_ids: dict[str, int] = {}
-        self._sequence: dict[int, int] = {}
-        self._schema_ids: dict[tuple[str, bytes], int] = {}
+        self._live = (0, 0, 0, 0)  # (messages, bytes, flushes, errors) from the writer's last S line
+        self._status = bytearray()
+        self._status_eof = False
+        self._ready = False
 
-        if not callable(getattr(Writer, "flush", None)):
-            raise RecordingError(f"{self.partial_path}: mcap>=1.6 needed (Writer.flush)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (_PKG_ROOT, env.get("PYTHONPATH", "")) if p)
+        argv = [
+            sys.executable,
+            "-m",
+            "hil.record_writer",
+            str(self.partial_path),
+            str(self.path),
+            str(self.t0_wall_ns),
+            repr(self._flush_period_s),
+        ]
         try:
-            self._file = open(self.partial_path, "wb")  # noqa: SIM115 - closed by the writer thread
+            # Same process group as the harness (a group kill takes both); a fresh interpreter, not a
+            # fork. The pipe's write end is close-on-exec, so no other child of the harness holds it
+            # and the writer sees EOF as soon as the harness is gone.
+            self._proc = subprocess.Popen(
+                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0, env=env
+            )
         except OSError as e:
-            raise RecordingError(f"{self.partial_path}: cannot create: {e.strerror or e}") from None
-        self._writer = Writer(
-            self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True
-        )
-        self._writer.start(profile=PROFILE, library="aerial-hil hil.record")
-        self._writer.add_metadata(
-            RECORDING_METADATA,
-            {
-                "t0_wall_ns": str(self.t0_wall_ns),
-                "time": "log_time = publish_time = t0_wall_ns + sim_time_us * 1000 (ns)",
-                "flush_period_s": str(self._flush_period_s),
-            },
-        )
-        self._file.flush()  # header on disk: the .partial is a valid (empty) prefix from now on
-        self._thread = threading.Thread(target=self._run, name=f"recorder:{path.name}", daemon=True)
-        self._thread.start()
+            raise RecordingError(f"{self.partial_path}: cannot start the writer: {e.strerror or e}") from None
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        self._fd_out = self._proc.stdin.fileno()
+        self._fd_status = self._proc.stdout.fileno()
+        with contextlib.suppress(OSError):  # 1 MiB of slack for the writer's flush/compress pauses
+            import fcntl
+
+            fcntl.fcntl(self._fd_out, _F_SETPIPE_SZ, _MAX_WRITE)
+        os.set_blocking(self._fd_status, False)
+        self._await_ready()
+        self._wake = _thread.allocate_lock()
+        self._wake.acquire()  # locked = no wake-up pending; _kick releases it
+        self._sender = threading.Thread(target=self._send_loop, name=f"recorder:{path.name}", daemon=True)
+        self._sender.start()
         atexit.register(self.close)
 
-    # ---- caller side (simulated loop thread): validate, enqueue, return ----
+    def _await_ready(self) -> None:
+        deadline = time.monotonic() + _START_TIMEOUT_S
+        while True:
+            self._read_status(deadline, until_ready=True)
+            if self._result is not None:  # FAIL before READY
+                self._proc.wait()
+                raise RecordingError(f"{self.partial_path}: {self._result.get('error', 'writer failed')}")
+            if self._ready:
+                return
+            if self._status_eof or time.monotonic() >= deadline:
+                self._proc.kill()
+                code = self._proc.wait()
+                raise RecordingError(f"{self.partial_path}: the writer process did not start (exit {code})")
+
+    # ---- caller side (simulated loop thread): validate, serialise, enqueue, return ----
 
     def register_json(self, topic: str, schema_name: str, json_schema: dict[str, Any]) -> None:
         """Register a JSON topic with a JSON Schema under a stable name (e.g. ``hil.TruthState``)."""
@@ -232,37 +299,74 @@ class Recorder:
             raise ValueError(f"topic {topic!r} already registered differently")
         self._schemas_by_name[schema_name] = data
         self._topics[topic] = kind
-        self._put((self._do_register, topic, (schema_name, schema_encoding, data), message_encoding))
+        cid = len(self._topics)
+        head = orjson.dumps(
+            {
+                "topic": topic,
+                "schema_name": schema_name,
+                "schema_encoding": schema_encoding,
+                "message_encoding": message_encoding,
+            }
+        )
+        payload = head + b"\0" + data
+        self._put_control(_PACK(_CHANNEL, cid, 0, len(payload)) + payload)
+        if kind[1] is None:
+            self._json_ids[topic] = cid
+        else:
+            self._proto_ids[topic] = (cid, kind[1])
 
     def write_json(self, topic: str, sim_time_us: int, payload: dict[str, Any]) -> None:
-        """Queue a JSON message (payload copied shallowly; do not mutate nested objects after)."""
-        kind = self._topics.get(topic)
-        if kind is None or kind[0] != "json":
+        """Serialise (orjson; numpy, bytes and NaN handled as :func:`encode_json`) and queue a JSON message."""
+        cid = self._json_ids.get(topic)
+        if cid is None:
+            kind = self._topics.get(topic)
             what = "unregistered" if kind is None else "protobuf"
             raise ValueError(f"write_json to {what} topic {topic!r}")
-        self._put((self._do_json, topic, self._sim_time(sim_time_us), dict(payload)))
+        if type(sim_time_us) is not int or sim_time_us < 0:
+            sim_time_us = self._sim_time(sim_time_us)
+        if self._blocked:
+            self._check_open()
+        try:
+            data = orjson.dumps(payload, default=json_default, option=orjson.OPT_SERIALIZE_NUMPY)
+        except (TypeError, ValueError, RecursionError) as e:  # orjson.JSONEncodeError is a TypeError
+            self._encode_failed(topic, e)
+            return
+        self._put(_PACK(_MSG, cid, sim_time_us, len(data)) + data)
 
     def write_proto(self, topic: str, sim_time_us: int, msg: Message) -> None:
-        """Queue a protobuf message (by reference: do not mutate it after this call)."""
-        kind = self._topics.get(topic)
-        if kind is None or kind[0] != "proto":
-            what = "unregistered" if kind is None else "JSON"
-            raise ValueError(f"write_proto to {what} topic {topic!r}")
-        if type(msg) is not kind[1]:
+        """Serialise (``SerializeToString``) and queue a protobuf message."""
+        entry = self._proto_ids.get(topic)
+        if entry is None or type(msg) is not entry[1]:
+            kind = self._topics.get(topic)
+            if kind is None or kind[0] != "proto":
+                what = "unregistered" if kind is None else "JSON"
+                raise ValueError(f"write_proto to {what} topic {topic!r}")
             raise ValueError(
                 f"topic {topic!r} carries {kind[1].__name__ if kind[1] else '?'}, not {type(msg).__name__}"
             )
-        self._put((self._do_proto, topic, self._sim_time(sim_time_us), msg))
+        if type(sim_time_us) is not int or sim_time_us < 0:
+            sim_time_us = self._sim_time(sim_time_us)
+        if self._blocked:
+            self._check_open()
+        try:
+            data = msg.SerializeToString()
+        except Exception as e:  # missing required field in proto2, ...
+            self._encode_failed(topic, e)
+            return
+        self._put(_PACK(_MSG, entry[0], sim_time_us, len(data)) + data)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Queue a metadata record (``run``, ``verdict``); keys and values must be strings."""
         if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
             raise TypeError(f"metadata {name!r}: keys and values must be str")
-        self._put((self._do_metadata, name, dict(data), None))
+        payload = orjson.dumps({"name": str(name), "data": data})
+        self._put_control(_PACK(_METADATA, 0, 0, len(payload)) + payload)
 
     def add_attachment(self, name: str, media_type: str, data: bytes, sim_time_us: int = 0) -> None:
         """Queue an attachment (scenario file, MJCF, DBC) stamped at ``sim_time_us``."""
-        self._put((self._do_attachment, name, (media_type, bytes(data)), self._sim_time(sim_time_us)))
+        t = self._sim_time(sim_time_us)
+        payload = orjson.dumps({"name": str(name), "media_type": str(media_type)}) + b"\0" + bytes(data)
+        self._put_control(_PACK(_ATTACHMENT, 0, t, len(payload)) + payload)
 
     @staticmethod
     def _sim_time(sim_time_us: int) -> int:
@@ -273,99 +377,9 @@ class Recorder:
 
     def _check_open(self) -> None:
         if self._fatal is not None:
-            raise RecordingError(f"{self.partial_path}: writer thread failed: {self._fatal!r}")
+            raise RecordingError(f"{self.partial_path}: writer process failed: {self._fatal}")
         if self._closing:
             raise RecordingError(f"{self.partial_path}: recorder is closed")
-
-    def _put(self, item: tuple[Any, ...]) -> None:
-        self._check_open()
-        q = self._queue
-        if len(q) >= self._max_queue:  # backpressure: wait for the writer, never drop
-            self._n_waits += 1
-            low = self._max_queue - max(1, self._max_queue // 10)
-            while len(q) > low and self._thread.is_alive():
-                time.sleep(0.0005)
-            self._check_open()
-        q.append(item)
-
-    # ---- writer thread ----
-
-    def _run(self) -> None:
-        """Drain the queue; flush on the first message and then every flush period (wall time)."""
-        q = self._queue
-        period = self._flush_period_s
-        dirty = first_flush_done = False
-        n = 0
-        next_flush = time.monotonic() + period
-        try:
-            while True:
-                try:
-                    item = q.popleft()
-                except IndexError:
-                    now = time.monotonic()
-                    if dirty and now >= next_flush:
-                        self._flush()
-                        dirty, next_flush = False, now + period
-                    time.sleep(_POLL_S)
-                    continue
-                if item[0] is _STOP:
-                    break
-                item[0](item[1], item[2], item[3])
-                dirty = True
-                n += 1
-                if not first_flush_done and self._n_msgs:
-                    self._flush()  # header + schemas + channels (+ first message) on disk now
-                    first_flush_done, dirty = True, False
-                    next_flush = time.monotonic() + period
-                elif n & 0x3F == 0 and time.monotonic() >= next_flush:
-                    self._flush()
-                    dirty, next_flush = False, time.monotonic() + period
-                if len(q) > self._max_queued:
-                    self._max_queued = len(q)
-            self._finish()
-        except BaseException as e:  # disk full, ...: fail writers fast instead of growing the queue
-            self._fatal = e
-            log.error("recorder %s: writer thread failed: %r", self.partial_path, e)
-
-    def _flush(self) -> None:
-        # mcap>=1.6 has a public Writer.flush(): finish the open chunk (if it holds a message), write
-        # it and its message indexes, flush the stream. We call it on a wall-clock timer rather than
-        # relying on chunk_size (which bounds bytes, not time, and so would make the loss window
-        # depend on the data rate) or on the private name-mangled _Writer__finalize_chunk.
-        self._writer.flush()
-        self._n_flushes += 1
-
-    def _finish(self) -> None:
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-        os.replace(self.partial_path, self.path)
-        try:  # make the rename durable too
-            dfd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
-        self._final = self.path
-
-    def _do_register(self, topic: str, schema: tuple[str, str, bytes], message_encoding: str) -> None:
-        name, encoding, data = schema
-        sid = self._schema_ids.get((name, data))
-        if sid is None:
-            sid = self._schema_ids[(name, data)] = self._writer.register_schema(name, encoding, data)
-        self._channel_ids[topic] = self._writer.register_channel(topic, message_encoding, sid)
-
-    def _add(self, topic: str, sim_time_us: int, data: bytes) -> None:
-        cid = self._channel_ids[topic]
-        seq = self._sequence.get(cid, 0)
-        self._sequence[cid] = seq + 1
-        t = self.t0_wall_ns + sim_time_us * 1000
-        self._writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=seq)
-        self._n_msgs += 1
-        self._n_bytes += len(data)
 
     def _encode_failed(self, topic: str, e: Exception) -> None:
         self._n_errors += 1
@@ -373,62 +387,186 @@ class Recorder:
             self._first_error = f"{topic}: {e!r}"
             log.error("recorder %s: cannot encode a message on %s: %r", self.partial_path, topic, e)
 
-    def _do_json(self, topic: str, sim_time_us: int, payload: dict[str, Any]) -> None:
+    def _put(self, record: bytes) -> None:
+        """The hot path: one atomic deque append; wake the sender once a batch is pending."""
+        if self._blocked:
+            self._check_open()
+        q = self._queue
+        if len(q) >= self._max_queue:
+            self._backpressure()
+        q.append(record)
+        pend = self._pend + len(record) + _RECORD_COST
+        if pend >= _BATCH_COST:
+            pend = 0
+            self._kick()
+        self._pend = pend
+
+    def _put_control(self, record: bytes) -> None:
+        """Registrations, metadata, attachments: rare, shipped at once (and so is the next record)."""
+        self._pend = _BATCH_COST
+        self._put(record)
+        self._pend = _BATCH_COST
+
+    def _backpressure(self) -> None:
+        # wait for the sender (i.e. for the writer process), never drop
+        self._n_waits += 1
+        q = self._queue
+        low = self._max_queue - max(1, self._max_queue // 10)
+        while len(q) > low and self._sender.is_alive():
+            self._kick()
+            time.sleep(0.0005)
+        self._check_open()
+
+    def _kick(self) -> None:
+        with contextlib.suppress(RuntimeError):  # already released: a wake-up is pending
+            self._wake.release()
+
+    # ---- sender thread: queue -> pipe ----
+
+    def _send_loop(self) -> None:
+        q = self._queue
+        fd = self._fd_out
+        wake = self._wake
+        stop = False
         try:
-            data = encode_json(payload)
-        except (TypeError, ValueError, RecursionError) as e:
-            self._encode_failed(topic, e)
-            return
-        self._add(topic, sim_time_us, data)
+            while not stop:
+                wake.acquire(timeout=_SEND_PERIOD_S)
+                while q and not stop:
+                    n = len(q)
+                    if n > self._max_queued:
+                        self._max_queued = n
+                    parts = []
+                    size = 0
+                    for _ in range(n):
+                        item = q.popleft()
+                        if not item:
+                            stop = True
+                            break
+                        parts.append(item)
+                        size += len(item)
+                        if size >= _MAX_WRITE:
+                            break
+                    if parts:
+                        view = memoryview(b"".join(parts))
+                        while view:
+                            view = view[os.write(fd, view) :]
+        except OSError as e:  # EPIPE: the writer died (disk full, killed); fail writers fast
+            self._fatal = f"cannot send to the writer process: {e.strerror or e}"
+            self._blocked = True
+            log.error("recorder %s: %s", self.partial_path, self._fatal)
+        finally:
+            with contextlib.suppress(OSError):
+                assert self._proc.stdin is not None
+                self._proc.stdin.close()  # EOF: the writer finishes the file
 
-    def _do_proto(self, topic: str, sim_time_us: int, msg: Message) -> None:
-        try:
-            data = msg.SerializeToString()
-        except Exception as e:  # missing required field in proto2, ...
-            self._encode_failed(topic, e)
-            return
-        self._add(topic, sim_time_us, data)
+    # ---- status from the writer process ----
 
-    def _do_metadata(self, name: str, data: dict[str, str], _: None) -> None:
-        self._writer.add_metadata(name, data)
+    def _read_status(self, deadline: float | None, *, until_ready: bool = False) -> None:
+        """Read the writer's status lines: until EOF or ``deadline`` (monotonic; None: only what is
+        there now, without blocking); with ``until_ready``, stop at READY (or a FAIL)."""
+        while not self._status_eof:
+            if until_ready and (self._ready or self._result is not None):
+                return
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                ready, _, _ = select.select([self._fd_status], [], [], left)
+                if not ready:
+                    return
+            try:
+                chunk = os.read(self._fd_status, 65536)
+            except BlockingIOError:
+                return
+            except OSError:
+                chunk = b""
+            if not chunk:
+                self._status_eof = True
+            self._status += chunk
+            while b"\n" in self._status:
+                line, _, rest = bytes(self._status).partition(b"\n")
+                self._status[:] = rest
+                self._status_line(line.decode(errors="replace"))
 
-    def _do_attachment(self, name: str, media_data: tuple[str, bytes], sim_time_us: int) -> None:
-        media_type, data = media_data
-        t = self.t0_wall_ns + sim_time_us * 1000
-        self._writer.add_attachment(create_time=0, log_time=t, name=name, media_type=media_type, data=data)
+    def _status_line(self, line: str) -> None:
+        word, _, rest = line.partition(" ")
+        if word == "READY":
+            self._ready = True
+        elif word == "S":
+            with contextlib.suppress(ValueError):
+                m, b, f, e = (int(x) for x in rest.split())
+                self._live = (m, b, f, e)
+        elif word in ("DONE", "FAIL"):
+            try:
+                info = orjson.loads(rest)
+            except orjson.JSONDecodeError:
+                info = {"error": rest}
+            info["ok"] = word == "DONE"
+            self._result = info
+            self._live = (
+                int(info.get("messages", 0)),
+                int(info.get("bytes", 0)),
+                int(info.get("flushes", 0)),
+                int(info.get("errors", 0)),
+            )
 
     # ---- lifecycle ----
 
     @property
     def stats(self) -> RecorderStats:
-        """Counters of the writer thread (approximate while it runs)."""
+        """Counters of the recorder (the writer's as of its last flush while it runs)."""
+        if not self._status_eof:
+            self._read_status(None)
+        m, b, f, e = self._live
         return RecorderStats(
-            messages=self._n_msgs,
-            bytes=self._n_bytes,
+            messages=m,
+            bytes=b,
             dropped=0,
-            errors=self._n_errors,
+            errors=self._n_errors + e,
             queued=len(self._queue),
             max_queued=self._max_queued,
             backpressure_waits=self._n_waits,
-            flushes=self._n_flushes,
+            flushes=f,
         )
 
     def close(self) -> Path:
-        """Drain the queue, finish the file (summary, indexes), rename ``.partial`` to the final
-        name; idempotent and safe to call from a signal handler. Raises RecordingError if the
-        writer thread failed or some payloads could not be encoded (the file is finished anyway)."""
+        """Send what is queued, close the pipe, wait for the writer process to finish the file
+        (summary, indexes, fsync, ``.partial`` renamed); idempotent and safe to call from a signal
+        handler. Raises RecordingError if the writer failed or timed out (the ``.partial`` is left
+        for recover) or if some payloads could not be encoded or applied (the file is finished)."""
         if not self._closing:
-            self._closing = True
-            self._queue.append((_STOP, None, None, None))
+            self._closing = self._blocked = True
+            self._queue.append(_STOP)
+            self._kick()
             atexit.unregister(self.close)
-        self._thread.join()
+        deadline = time.monotonic() + self._close_timeout_s
+        if self._result is None and self._close_error is None:
+            self._sender.join(max(0.0, deadline - time.monotonic()))
+            if self._sender.is_alive():  # writer stuck: the pipe is full and nobody reads it
+                self._proc.kill()
+                self._sender.join(5.0)
+            self._read_status(deadline)
+            try:
+                code = self._proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                code = self._proc.wait()
+                self._close_error = f"the writer process did not finish within {self._close_timeout_s:g} s"
+            if self._result is None and self._close_error is None:
+                self._close_error = f"the writer process exited with code {code} without finishing"
+            with contextlib.suppress(OSError):
+                assert self._proc.stdout is not None
+                self._proc.stdout.close()
         self._restore_signal_handlers()
-        if self._fatal is not None or self._final is None:
-            raise RecordingError(f"{self.partial_path}: recording not finished: {self._fatal!r}")
-        if self._n_errors:
-            raise RecordingError(
-                f"{self._final}: {self._n_errors} message(s) could not be encoded, first: {self._first_error}"
-            )
+        res = self._result
+        if self._close_error is not None or res is None or not res.get("ok"):
+            why = self._close_error or (res or {}).get("error") or self._fatal
+            raise RecordingError(f"{self.partial_path}: recording not finished: {why}")
+        self._final = self.path
+        errors = self._n_errors + int(res.get("errors", 0))
+        if errors:
+            first = self._first_error or str(res.get("first_error", ""))
+            raise RecordingError(f"{self._final}: {errors} message(s) could not be encoded, first: {first}")
         return self._final
 
     def install_signal_handlers(self) -> None:

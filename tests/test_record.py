@@ -433,6 +433,7 @@ CHILD = textwrap.dedent(
 
 
 def _spawn(tmp_path: Path, mode: str) -> tuple[subprocess.Popen[bytes], Path, Path]:
+    """Start CHILD in its own session, so that os.killpg reaches it and its writer process."""
     out = tmp_path / "child.mcap"
     progress = tmp_path / "progress.txt"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -441,6 +442,7 @@ def _spawn(tmp_path: Path, mode: str) -> tuple[subprocess.Popen[bytes], Path, Pa
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
+        start_new_session=True,
     )
     return proc, out, progress
 
@@ -463,26 +465,20 @@ def _wait_for_progress(proc: subprocess.Popen[bytes], progress: Path, seconds: f
     assert proc.poll() is None
 
 
-@pytest.mark.timeout(60)
-def test_sigkill_leaves_recoverable_partial(tmp_path: Path) -> None:
-    proc, out, progress = _spawn(tmp_path, "plain")
-    partial = out.with_name(out.name + ".partial")
-    _wait_for_progress(proc, progress, 0.0)
-    # While the child runs, sample what is on disk: at every moment the .partial must hold all
-    # messages handed over up to ~1.2 s earlier (checks the flush timer at every phase, not only
-    # at the kill instant).
+def _sample_on_disk(partial: Path, seconds: float) -> list[tuple[int, int]]:
+    """(monotonic ns, messages in the .partial) every 0.2 s while the child runs."""
     samples: list[tuple[int, int]] = []
-    end = time.monotonic() + 3.0
+    end = time.monotonic() + seconds
     while time.monotonic() < end:
         time.sleep(0.2)
         t = time.monotonic_ns()
         samples.append((t, summary(partial).message_count))
-    proc.send_signal(signal.SIGKILL)
-    t_kill = time.monotonic_ns()
-    proc.wait(10)
-    assert partial.exists() and not out.exists()
+    return samples
 
-    rows = _progress(progress)
+
+def _check_samples(samples: list[tuple[int, int]], rows: list[tuple[int, int]]) -> None:
+    """At every sampled moment the .partial held all messages handed over ~1.2 s earlier (checks
+    the writer's flush timer at every phase, not only at the kill instant)."""
     checked = 0
     for t, on_disk in samples:
         due = [sim for mono, sim in rows if mono <= t - 1_200_000_000]
@@ -490,6 +486,63 @@ def test_sigkill_leaves_recoverable_partial(tmp_path: Path) -> None:
             assert on_disk >= max(due) // 1000 + 1, f"on disk {on_disk} msgs at {t}, due {max(due)} us"
             checked += 1
     assert checked >= 5
+
+
+def _group_gone(pgid: int, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_of_the_producer_still_yields_a_finished_file(tmp_path: Path) -> None:
+    """The writer process sees EOF when the harness dies and finishes the file with everything
+    handed over to it: only what was still queued in the harness (< ~50 ms) is lost."""
+    proc, out, progress = _spawn(tmp_path, "plain")
+    partial = out.with_name(out.name + ".partial")
+    _wait_for_progress(proc, progress, 0.0)
+    samples = _sample_on_disk(partial, 3.0)
+    proc.send_signal(signal.SIGKILL)  # the producer only: its writer process survives it
+    t_kill = time.monotonic_ns()
+    proc.wait(10)
+    assert _group_gone(proc.pid, 20), "the writer process did not exit after the producer's death"
+    assert out.exists() and not partial.exists()
+
+    rows = _progress(progress)
+    _check_samples(samples, rows)
+    s = summary(out)
+    assert s.finished and s.indexed and s.attachments == ["scenario.yaml"]
+    assert s.metadata["run"] == {"scenario": "child"}
+    got = read_json(out, "/sim/x")
+    sims = [t for t, _ in got]
+    assert sims == [i * 1000 for i in range(len(sims))]  # gap-free prefix
+    assert [p["seq"] for _, p in got] == list(range(len(got)))
+    # everything handed over 0.5 s before the kill (generous: the sender ships every 50 ms)
+    required = max(sim for mono, sim in rows if mono <= t_kill - 500_000_000)
+    assert sims[-1] >= required, f"lost too much: have {sims[-1]} us, needed {required} us"
+    with open(out, "rb") as f:
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == len(sims)
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_of_producer_and_writer_leaves_recoverable_partial(tmp_path: Path) -> None:
+    proc, out, progress = _spawn(tmp_path, "plain")
+    partial = out.with_name(out.name + ".partial")
+    _wait_for_progress(proc, progress, 0.0)
+    samples = _sample_on_disk(partial, 3.0)
+    os.killpg(proc.pid, signal.SIGKILL)  # process-group kill: the producer and its writer process
+    t_kill = time.monotonic_ns()
+    proc.wait(10)
+    assert _group_gone(proc.pid, 10)
+    assert partial.exists() and not out.exists()
+
+    rows = _progress(progress)
+    _check_samples(samples, rows)
     required = max(sim for mono, sim in rows if mono <= t_kill - 1_200_000_000)
     rep = recover(partial, tmp_path / "recovered.mcap")
     assert rep.truncated and rep.channels == 1 and rep.metadata >= 2 and rep.attachments == 1
@@ -502,14 +555,26 @@ def test_sigkill_leaves_recoverable_partial(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 128 + signal.SIGTERM), (signal.SIGINT, -2)])
-def test_signal_finishes_file(tmp_path: Path, sig: int, code: int) -> None:
+@pytest.mark.parametrize(
+    ("sig", "code", "group"),
+    [
+        (signal.SIGTERM, 128 + signal.SIGTERM, False),
+        (signal.SIGINT, -2, False),
+        # Ctrl-C in a terminal signals the whole foreground process group: the writer ignores it
+        (signal.SIGINT, -2, True),
+        (signal.SIGTERM, 128 + signal.SIGTERM, True),
+    ],
+)
+def test_signal_finishes_file(tmp_path: Path, sig: int, code: int, group: bool) -> None:
     proc, out, progress = _spawn(tmp_path, "signals")
     _wait_for_progress(proc, progress, 1.0)
-    proc.send_signal(sig)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     assert proc.wait(20) == code
     partial = out.with_name(out.name + ".partial")
-    assert out.exists() and not partial.exists()
+    assert out.exists() and not partial.exists()  # close() waited for the writer process
     s = summary(out)
     assert s.finished and s.indexed and s.attachments == ["scenario.yaml"]
     assert s.channels["/sim/x"].schema_name == "hil.Test"
@@ -520,6 +585,60 @@ def test_signal_finishes_file(tmp_path: Path, sig: int, code: int) -> None:
         reader = make_reader(f, validate_crcs=True)
         assert reader.get_summary() is not None
         assert sum(1 for _ in reader.iter_messages()) == len(sims)
+    assert _group_gone(proc.pid, 10)
+
+
+# ---------- writer process failures ----------
+
+
+@pytest.mark.timeout(30)
+def test_writer_cannot_write_is_a_recording_error(tmp_path: Path) -> None:
+    """Disk full at start (the .partial is a symlink to /dev/full): the constructor raises."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    (tmp_path / "full.mcap.partial").symlink_to("/dev/full")
+    with pytest.raises(RecordingError, match=r"full\.mcap\.partial.*(No space|ENOSPC)"):
+        Recorder(tmp_path / "full.mcap", T0)
+
+
+@pytest.mark.timeout(30)
+def test_writer_death_fails_writers_fast_and_close_raises(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "w.mcap", T0, flush_period_s=0.05)
+    rec.register_json("/a", "hil.A", {"type": "object"})
+    for i in range(10):
+        rec.write_json("/a", i, {"i": i})
+    time.sleep(0.3)
+    assert summary(rec.partial_path).message_count == 10
+    os.kill(rec._proc.pid, signal.SIGKILL)  # disk full, OOM kill, ...
+    rec._proc.wait(10)
+    with pytest.raises(RecordingError, match="writer process"):  # noqa: PT012 - loop until the sender notices
+        deadline = time.monotonic() + 10
+        i = 10
+        while time.monotonic() < deadline:
+            rec.write_json("/a", i, {"i": i, "pad": "x" * 1000})
+            i += 1
+            time.sleep(0.0001)
+    with pytest.raises(RecordingError, match="not finished"):
+        rec.close()
+    assert rec.partial_path.exists() and not rec.path.exists()
+    rep = recover(rec.partial_path, tmp_path / "r.mcap")
+    assert rep.messages >= 10
+
+
+@pytest.mark.timeout(30)
+def test_bad_record_in_the_writer_is_reported_at_close_file_finished(tmp_path: Path) -> None:
+    from hil.record_writer import HEADER, MSG
+
+    rec = Recorder(tmp_path / "b.mcap", T0)
+    rec.register_json("/a", "hil.A", {"type": "object"})
+    rec.write_json("/a", 0, {"ok": 1})
+    rec._put(HEADER.pack(MSG, 99, 1, 2) + b"{}")  # a channel id the writer never saw
+    rec.write_json("/a", 2, {"ok": 2})
+    with pytest.raises(RecordingError, match="unregistered channel id 99"):
+        rec.close()
+    assert rec.stats.errors == 1
+    assert [p for _, p in read_json(tmp_path / "b.mcap", "/a")] == [{"ok": 1}, {"ok": 2}]
+    assert summary(tmp_path / "b.mcap").finished
 
 
 def test_stream_reader_sees_chunks(tmp_path: Path) -> None:
