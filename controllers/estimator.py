@@ -1,8 +1,9 @@
 """State estimator of the controller: mocap + IMU fusion, forward simulation through position blackouts.
 
-Per axis of NED a Kalman filter on [position, velocity]. Its prediction is the identified model driven by
-what the controller knows: the measured attitude (ATTITUDE_QUATERNION), the thrust it commanded, and the
-linear drag of flow maps (3)-(5). Mocap positions correct it when they come; while they do not, the
+Per axis of NED a Kalman filter on [position, velocity]. Its prediction integrates the IMU's specific
+force (HIGHRES_IMU, rotated to NED by the measured attitude, plus gravity) when a fresh IMU sample is
+there; without one it falls back to the identified model driven by the measured attitude
+(ATTITUDE_QUATERNION), the thrust it commanded and the linear drag of flow maps (3)-(5). Mocap positions correct it when they come; while they do not, the
 prediction runs alone (the paper's forward simulation, Fig. 6) and its covariance grows honestly. When
 the tactile sensors report contact, the longitudinal position is reset to the surface and its velocity
 to zero: the guard map's x = 0.
@@ -19,6 +20,7 @@ from controllers.model import VehicleModel
 from hil.links.frames import quat_to_euler
 
 CONTACT_FORCE_N = 0.05  # a pad force above this is contact (the sensor reads 0 in free air)
+IMU_MAX_AGE_US = 20_000  # an IMU sample older than this is not used; the model takes over
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,8 @@ class Estimator:
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.rates = np.zeros(3)
         self.thrust = model.hover_thrust
+        self.acc_frd: np.ndarray | None = None
+        self.imu_us: int | None = None
         self.t_us: int | None = None
         self.last_mocap_us: int | None = None
         self.initialised = False
@@ -98,6 +102,14 @@ class Estimator:
         self.q = np.asarray(q, dtype=float) / np.linalg.norm(q)
         self.rates = np.asarray(rates, dtype=float)
         self.predict(t_us)
+
+    def on_imu(self, t_us: int, acc_frd: np.ndarray) -> None:
+        """IMU specific force (m/s^2, FRD): drives the prediction from now on (to ``t_us`` first)."""
+        if not self._finite(acc_frd):
+            return
+        self.predict(t_us)
+        self.acc_frd = np.asarray(acc_frd, dtype=float)
+        self.imu_us = t_us
 
     def on_mocap(self, t_us: int, pos: np.ndarray) -> None:
         """Mocap position (m, NED): the measurement update."""
@@ -146,8 +158,11 @@ class Estimator:
             return
         self.t_us = t_us
         m = self.model
-        acc = _rotation(self.q) @ np.array([0.0, 0.0, -self.thrust / m.m]) + np.array([0.0, 0.0, m.g])
-        acc = acc - self.lam * self.v
+        if self.acc_frd is not None and self.imu_us is not None and t_us - self.imu_us <= IMU_MAX_AGE_US:
+            acc = _rotation(self.q) @ self.acc_frd + np.array([0.0, 0.0, m.g])
+        else:
+            acc = _rotation(self.q) @ np.array([0.0, 0.0, -self.thrust / m.m]) + np.array([0.0, 0.0, m.g])
+            acc = acc - self.lam * self.v
         if self.contact and self.surface_x is not None:
             acc[0] = 0.0
         self.p += self.v * dt + 0.5 * acc * dt * dt

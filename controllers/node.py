@@ -99,6 +99,8 @@ class Node:
                 np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
                 np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
             )
+        elif kind == "HIGHRES_IMU":
+            self.est.on_imu(msg.time_usec, np.array([msg.xacc, msg.yacc, msg.zacc]))
         elif kind == "ATT_POS_MOCAP":
             self.est.on_mocap(msg.time_usec, np.array([msg.x, msg.y, msg.z]))
         elif kind == "NAMED_VALUE_FLOAT":

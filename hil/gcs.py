@@ -1,0 +1,220 @@
+"""The ground-station MAVLink endpoint of a run: runtime fault injection, telemetry, parameters.
+
+A UDP socket bound on 127.0.0.1 (default port 14550; 0 picks a free one; when the default is taken the
+endpoint falls back to a free port and says so on /log). It speaks as the vehicle (system 1, component
+1) to whoever last sent it a valid frame, so a GCS connects with ``udpout://127.0.0.1:PORT`` (MAVSDK)
+or a UDP link to 127.0.0.1:PORT (QGroundControl). Served from the runner's hooks in both clock modes,
+and while lockstep waits for the controller:
+
+| direction   | message                         | when                                                |
+|-------------|---------------------------------|-----------------------------------------------------|
+| plant->gcs  | HEARTBEAT                       | 1 Hz sim, and at once on a new peer's first HEARTBEAT |
+| plant->gcs  | ATTITUDE, LOCAL_POSITION_NED    | 10 Hz sim: truth attitude (rad, NED/FRD) and CoG position/velocity (m, m/s, NED) |
+| gcs->plant  | COMMAND_LONG / COMMAND_INT      | MAV_CMD_INJECT_FAILURE (420): COMMAND_ACK ACCEPTED or UNSUPPORTED; any other command: UNSUPPORTED |
+| gcs->plant  | PARAM_REQUEST_LIST / _READ / PARAM_SET | PARAM_VALUE (SYS_FAILURE_EN = 1, int32 bytewise; read-only) |
+
+Everything crossing this socket is recorded on /bus/mavlink/raw as ``gcs->plant`` / ``plant->gcs``.
+MAVSDK needs wall time to connect: ``gcs.wait_s`` holds the run at sim time 0 (up to that many wall
+seconds) until a GCS HEARTBEAT arrives, and ``gcs.max_rtf`` caps a lockstep run's speed (1 = real time).
+"""
+
+from __future__ import annotations
+
+import errno
+import select
+import struct
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hil.links import protocol
+from hil.links.frames import world_to_ned
+from hil.links.udp import LOOPBACK, MavlinkEndpoint, Received
+from hil.scenario import ScenarioError
+
+if TYPE_CHECKING:
+    from hil.runner import Runner
+
+DEFAULT_PORT = 14550
+POLL_PERIOD_US = 10_000  # poll the socket every 10 ms of sim time (and while waiting for the controller)
+TELEMETRY_PERIOD_US = 100_000  # 10 Hz
+PARAMS: dict[str, tuple[int, int]] = {"SYS_FAILURE_EN": (1, mavlink2.MAV_PARAM_TYPE_INT32)}
+
+
+def _bytewise(value: int) -> float:
+    """An int32 parameter carried bytewise in PARAM_VALUE's float (PX4's convention)."""
+    return float(struct.unpack("<f", struct.pack("<i", value))[0])
+
+
+class _PeerEndpoint(MavlinkEndpoint):
+    """A MavlinkEndpoint that answers whoever sent the last valid datagram (a new GCS replaces the old)."""
+
+    def poll(self, timeout_s: float = 0.0) -> list[Received]:
+        out: list[Received] = []
+        if timeout_s > 0:
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
+            if not ready:
+                return out
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except OSError:  # BlockingIOError included: nothing more
+                break
+            self.stats.rx_datagrams += 1
+            self.stats.rx_bytes += len(data)
+            frames = self._parse(data)
+            if any(f.msg is not None for f in frames):
+                self.remote = (addr[0], addr[1])
+            out.extend(frames)
+        return out
+
+
+class GroundStation:
+    """The run's GCS endpoint; ``on_inject(unit, type, instance) -> MAV_RESULT`` is set by the fault engine."""
+
+    def __init__(self, runner: Runner, port: int, wait_s: float = 0.0, max_rtf: float | None = None) -> None:
+        self.runner = runner
+        self.wait_s = wait_s
+        self.max_rtf = max_rtf
+        self.on_inject: Callable[[int, int, int], int] | None = None
+        self.note = ""
+        try:
+            self.link = _PeerEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, port))
+        except OSError as exc:
+            if port != DEFAULT_PORT or exc.errno != errno.EADDRINUSE:
+                raise ScenarioError(f"gcs.port: cannot bind udp {LOOPBACK}:{port} ({exc.strerror})") from None
+            self.link = _PeerEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
+            self.note = f"udp {LOOPBACK}:{port} is in use; "
+        self.peers_seen: set[tuple[int, int]] = set()
+        self.commands = 0
+        self._wall0: float | None = None
+        self._closed = False
+        runner.step_hooks.append(self._step)
+        runner.wait_hooks.append(self._serve)
+        runner.end_hooks.append(self._end)
+
+    @property
+    def port(self) -> int:
+        """The UDP port the endpoint is bound to."""
+        return self.link.port
+
+    # -- hooks ---------------------------------------------------------------------------------------
+    def _step(self, runner: Runner) -> None:
+        t = runner.plant.t_us
+        if self._wall0 is None:
+            self._begin(runner)
+        if t % POLL_PERIOD_US == 0:
+            self._serve(runner)
+        if self.link.remote is not None:
+            if t % 1_000_000 == 0:
+                self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
+            if t % TELEMETRY_PERIOD_US == 0:
+                self._telemetry(runner)
+            self.link.flush()
+        if self.max_rtf and self._wall0 is not None:
+            ahead = self._wall0 + t * 1e-6 / self.max_rtf - time.monotonic()
+            if ahead > 0.002:
+                time.sleep(ahead)
+
+    def _begin(self, runner: Runner) -> None:
+        runner.log(
+            "info",
+            f"ground station: {self.note}udp {LOOPBACK}:{self.port} (MAVSDK: udpout://{LOOPBACK}:{self.port})",
+        )
+        if self.wait_s > 0:
+            limit = time.monotonic() + self.wait_s
+            last_hb = 0.0
+            while not self.peers_seen and time.monotonic() < limit:
+                if time.monotonic() - last_hb >= 1.0 and runner.link is not None:
+                    # Keep the controller from timing out while sim time stands at 0.
+                    runner.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
+                    runner.link.flush()
+                    last_hb = time.monotonic()
+                self._serve(runner, 0.05)
+            runner.log(
+                "info" if self.peers_seen else "warning",
+                f"ground station: {'connected' if self.peers_seen else 'none came'} after waiting "
+                f"up to {self.wait_s:g} s",
+            )
+        self._wall0 = time.monotonic()
+
+    def _serve(self, runner: Runner, timeout_s: float = 0.0) -> None:
+        """Read and answer everything waiting on the socket."""
+        if self._closed:
+            return
+        for f in self.link.poll(timeout_s):
+            runner._record_raw("gcs->plant", f.data, f.msg, f.error)  # noqa: SLF001 - the runner's raw log
+            if f.msg is not None:
+                self._handle(runner, f.msg)
+        self.link.flush()
+
+    def _end(self, runner: Runner) -> None:
+        if not self._closed:
+            self._serve(runner)
+            self._closed = True
+            self.link.close()
+
+    # -- protocol --------------------------------------------------------------------------------------
+    def _send(self, msg: Any) -> None:
+        data = self.link.pack(msg)
+        if self.link.send_bytes(data):
+            self.runner._record_raw("plant->gcs", data, msg)  # noqa: SLF001 - the runner's raw log
+
+    def _telemetry(self, runner: Runner) -> None:
+        tr = runner.plant.truth()
+        ms = tr.t_us // 1000
+        roll, pitch, yaw = tr.rpy_ned
+        rates = tr.angvel_body * [1.0, -1.0, -1.0]  # FLU -> FRD
+        self._send(
+            mavlink2.MAVLink_attitude_message(
+                ms, roll, pitch, yaw, float(rates[0]), float(rates[1]), float(rates[2])
+            )
+        )
+        p, v = world_to_ned(tr.pos), world_to_ned(tr.vel)
+        self._send(
+            mavlink2.MAVLink_local_position_ned_message(
+                ms, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
+            )
+        )
+
+    def _for_us(self, msg: Any) -> bool:
+        return msg.target_system in (0, protocol.PLANT_SYSTEM) and msg.target_component in (
+            0,
+            protocol.PLANT_COMPONENT,
+        )
+
+    def _handle(self, runner: Runner, msg: Any) -> None:
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "HEARTBEAT":
+            if src not in self.peers_seen:
+                self.peers_seen.add(src)
+                runner.log("info", f"ground station: HEARTBEAT from system {src[0]} component {src[1]}")
+                self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
+        elif kind in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(msg):
+            self.commands += 1
+            if msg.command == mavlink2.MAV_CMD_INJECT_FAILURE and self.on_inject is not None:
+                result = self.on_inject(int(msg.param1), int(msg.param2), int(msg.param3))
+            else:
+                result = mavlink2.MAV_RESULT_UNSUPPORTED
+            self._send(mavlink2.MAVLink_command_ack_message(msg.command, result, 0, 0, src[0], src[1]))
+        elif kind == "PARAM_REQUEST_LIST" and self._for_us(msg):
+            for i, name in enumerate(PARAMS):
+                self._param(name, i)
+        elif kind in ("PARAM_REQUEST_READ", "PARAM_SET") and self._for_us(msg):
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
+            index = getattr(msg, "param_index", -1)
+            names = list(PARAMS)
+            if 0 <= index < len(names):
+                self._param(names[index], index)
+            elif name in PARAMS:
+                self._param(name, names.index(name))
+        self.link.flush()
+
+    def _param(self, name: str, index: int) -> None:
+        value, ptype = PARAMS[name]
+        self._send(
+            mavlink2.MAVLink_param_value_message(name.encode(), _bytewise(value), ptype, len(PARAMS), index)
+        )
