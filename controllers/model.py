@@ -62,12 +62,19 @@ class VehicleModel:
     lambda_alt_pi: float = 4.0
 
     # --- contact moment in G_lon^PI = [0, 0, 0, l_E/pitch_inertia]^T. The paper writes G = [0,0,0,l_E]
-    # (i.e. pitch_inertia = 1). Physically the moment divides by I_yy (0.007 kg m^2, DESIGN.md Sec. 8);
-    # set pitch_inertia: 0.007 in the YAML to use that. Units: kg m^2.
-    pitch_inertia: float = 1.0
+    # (i.e. pitch_inertia = 1, which makes the moment negligible: l_E m g / 1 = 0.33 1/s^2 against
+    # b = 491). Physically the moment divides by I_yy = 0.007 kg m^2 (DESIGN.md Sec. 8, and the MuJoCo
+    # plant applies the physical moment): 47.6 1/s^2, i.e. the pitch in contact settles ~10 % further
+    # nose-down than the attitude loop alone would put it (measured on press_wall at 0.8 N: theta/theta_r
+    # = 1.07). Set pitch_inertia: 1.0 in the YAML for the paper's literal G. Units: kg m^2.
+    pitch_inertia: float = 0.007
 
     # --- guard map / reset map (Table I, Sec. II-B)
-    dx_min: float = 0.05  # m/s, Delta x^min "close to zero tunable threshold" (assumed value)
+    # m/s, Delta x^min of Table I, "close to zero tunable threshold". Tuned on dock_wall: it is also the
+    # largest touch-down speed a docking plan may predict. 0.05 made every docking plan a last-moment
+    # brake-then-dive at the 30 deg input bound (rebounds of 2 cm); 0.3 lets plans touch at 0.32 m/s
+    # (over the 0.3 m/s contact_speed check); 0.1 touches at ~0.06 m/s with a 4 mm worst gap.
+    dx_min: float = 0.1
     restitution: float = 0.3  # -, coefficient of restitution of the rebound edge {FF,FF} (assumed)
 
     # --- sampling and horizon (paper Sec. IV: "Ts = 0.02 s and N = 10")

@@ -17,7 +17,7 @@ def test_flow_maps_match_equations():
     assert ff.B[3, 0] == 491.0 and ff.A[3, 2] == -491.0 and ff.A[3, 3] == -59.71
     pi = flow_map("lon", Mode.PI, M)
     assert np.all(pi.A_closed[1] == 0.0)  # forward motion constrained
-    assert pi.A_closed[3, 2] == pytest.approx(-491.0 + M.l_E * M.m * M.g)
+    assert pi.A_closed[3, 2] == pytest.approx(-491.0 + M.l_E * M.m * M.g / M.pitch_inertia)
     assert M.l_E == pytest.approx(0.3 * np.sin(0.14 + 0.035))
     # output F_x = -m g theta > 0 for a forward push (theta < 0)
     assert (pi.C @ np.array([0, 0, -0.1, 0]))[4] == pytest.approx(0.1 * M.m * M.g)

@@ -38,5 +38,7 @@ def test_guards_and_reset():
     # PI keeps x = xdot = 0; the docking reset zeroes xdot first
     x = lon.step(Mode.PI, np.array([0.0, 0.02, -0.05, 0.0]), -0.1, prev_mode=Mode.FF)
     assert x[0] == 0.0 and x[1] == 0.0
-    np.testing.assert_allclose(lon.resets[Edge.DOCK] @ np.array([0, 1.0, 0, 0]), [0, 0, 0, -M.l_E * M.m])
+    np.testing.assert_allclose(
+        lon.resets[Edge.DOCK] @ np.array([0, 1.0, 0, 0]), [0, 0, 0, -M.l_E * M.m / M.pitch_inertia]
+    )
     assert pwa_system("lat", M).modes[Mode.PI].H.shape == (0, 4)

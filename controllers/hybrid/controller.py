@@ -140,6 +140,10 @@ class HybridOnline:
             "theta_r": theta_r,
             "phi_r": phi_r,
             "T_r": s_alt.u0,
+            # the wire's INTERNAL_FIELDS names (hil.links.protocol), so the recording carries them
+            "sequence": float(s_lon.sequence_index),
+            "cost": s_lon.cost + s_lat.cost + s_alt.cost,
+            "force_est": -m.m * m.g * th_est,  # model output F_x ~= -m g theta (N), from the estimate
         }
         return ControlOutput(
             roll=float(phi_r),

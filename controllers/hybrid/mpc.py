@@ -53,9 +53,13 @@ _INF = 1e30
 class MPCConfig:
     """Weights and limits of the three MPCs. Sources in comments; SI units, radians."""
 
-    # lon/lat weights: DESIGN.md Sec. 8, Q = 10 diag(132, 18.5, 1.05, 0.2), R = 0.165
+    # lon/lat weights: DESIGN.md Sec. 8, Q = 10 diag(132, 18.5, 1.05, 0.2), R = 0.165 -- except r_lon.
+    # r_lon = 300 (tuned on dock_wall): with R = 0.165 the docking plans (x = 0 exactly at the entry step,
+    # |xdot| <= dx_min) are bang-bang at +-30 deg; the plant's rotor lag (12.5/25 ms, not in model (1))
+    # makes them miss, and the pitch steps saturate rotors at 0 N, which lifts the vehicle 8 cm. In free
+    # flight the heavier R only slows the position loop (the approach still tracks the 0.25 m/s ramp).
     q_lon: tuple[float, float, float, float] = (1320.0, 185.0, 10.5, 2.0)
-    r_lon: float = 0.165
+    r_lon: float = 300.0
     q_lat: tuple[float, float, float, float] = (1320.0, 185.0, 10.5, 2.0)
     r_lat: float = 0.165
     # force weight in PI, 1/N^2 (our choice: 10 N^-2 = 407 rad^-2 on theta, 40x the FF pitch weight)
@@ -65,7 +69,10 @@ class MPCConfig:
     r_alt: float = 1.0
     # (8)-(10): |xdot|, |ydot|, |zdot| <= 1.5 m/s; |theta_r|,|phi_r| <= pi/4; |T_r| <= 5 N
     v_max: float = 1.5
-    tilt_ref_max: float = math.radians(30.0)  # DESIGN Sec. 8 tightens pi/4 to 30 deg
+    # DESIGN Sec. 8 tightens pi/4 to 30 deg; we tighten further to 0.2 rad (11.5 deg): the steepest
+    # steady state needed is the 0.8 N press (theta_r = 0.115 rad), and a 0.2 rad step asks the rotors
+    # for +-0.8 N about the 1.6 N hover share, so none saturates at 0 N (30 deg steps did).
+    tilt_ref_max: float = 0.2
     rate_max: float = math.radians(360.0)  # DESIGN Sec. 8: |thetadot|, |phidot| <= 360 deg/s
     thrust_dev_max: float = 5.0
     # (11): F_x >= 0.2 N in contact; (12): |theta| <= pi/12 in contact (magnitude: tip-over either way)

@@ -1,0 +1,28 @@
+# Dock as in dock_wall, then follow a contact-force reference stepping 0.3 -> 0.8 -> 0.5 N
+# (output-feedback force tracking, paper Sec. III-C). The force goes to the controller in
+# SET_POSITION_TARGET_LOCAL_NED afx with FORCE_SET; the measured force is the front pad's touch sensor.
+name: press_wall
+description: Dock on a flat wall, then track a stepped contact force 0.3 -> 0.8 -> 0.5 N.
+seed: 1
+duration_s: 18
+world:
+  wall: {x_m: 2.312}          # the front pad starts 1.5 m from the surface
+start: {pos: [0.5, 0.0, 1.0]}
+mission:
+  dock:
+    approach_speed_m_s: 0.25
+    push_past_m: 0.05
+    settle_s: 1.0
+    # first touch is at ~7.2 s; 0.3 N is asked from the start (it only matters once in contact)
+    force_schedule: [[0.0, 0.3], [10.0, 0.8], [14.0, 0.5]]
+controller: hybrid-online
+checks:
+  - {type: contact_established, before_s: 9}
+  - {type: contact_speed, max_m_s: 0.3}
+  - {type: no_rebound, max_gap_m: 0.01}
+  - {type: docked_for, min_s: 10}
+  - {type: contact_fraction, min: 1.0}
+  - {type: force_rmse, bound_n: 0.1, settle_s: 1.0}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.5}
+  - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}
+  - {type: deadline_misses, max: 0}
