@@ -40,6 +40,8 @@ class Trace:
     path: np.ndarray | None = None  # the mission's in-contact reference path (K x 3, world)
     path_t0: float | None = None  # sim time (s) at which the path starts
     obstacles: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (centre, half size)
+    # check config type -> evaluator, for checks whose evidence lives outside the trace (hil.can_bridge)
+    extra_checks: dict[type, Callable[[Any], CheckResult]] = field(default_factory=dict)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The trace as numpy arrays (N samples; vectors N x 3)."""
@@ -337,6 +339,8 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
             from faults.checks import evaluate_fault_check  # faults.checks imports this module
 
             out.append(evaluate_fault_check(c, trace))
+        elif type(c) in trace.extra_checks:
+            out.append(trace.extra_checks[type(c)](c))
         elif type(c) in with_trace:
             out.append(with_trace[type(c)](c, a, trace))
         else:

@@ -21,6 +21,7 @@ _INT = {"type": "integer"}
 _BOOL = {"type": "boolean"}
 
 MAVLINK_RAW = "/bus/mavlink/raw"
+CAN_RAW = "/bus/can/raw"
 TRUTH_POSE = "/sim/truth/pose"
 TRUTH_STATE = "/sim/truth/state"
 TF = "/tf"
@@ -39,6 +40,23 @@ EXCITATION = "/sim/excitation"  # identification chirp (hil.excitation), registe
 
 # topic -> (schema name, JSON schema)
 JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
+    CAN_RAW: (
+        "hil.CanRaw",
+        _obj(
+            {
+                "direction": {"type": "string", "enum": ["plant->ctrl", "fault->bus", "bus->plant"]},
+                "id": _INT,
+                "is_extended_id": _BOOL,
+                "is_error_frame": _BOOL,
+                "dlc": _INT,
+                "data": bytes_schema("the frame's payload bytes"),
+                "ok": _BOOL,
+                "msg": _STR,
+                "error": _STR,
+            },
+            "A CAN frame as it crossed the bus (hil.can_bridge); msg = DBC name, error = why it was rejected",
+        ),
+    ),
     MAVLINK_RAW: (
         "hil.MavlinkRaw",
         _obj(
@@ -151,3 +169,13 @@ def mavlink_topic(msg_type: str) -> str:
 def mavlink_schema(msg_type: str) -> tuple[str, dict[str, Any]]:
     """Schema of a decoded MAVLink message (pymavlink's field names and units)."""
     return f"hil.mavlink.{msg_type}", _obj({"direction": _STR}, f"MAVLink {msg_type}, decoded by pymavlink")
+
+
+def can_topic(msg_name: str) -> str:
+    """The decoded topic of a DBC message, e.g. ``/bus/can/TACTILE_FRONT``."""
+    return f"/bus/can/{msg_name}"
+
+
+def can_schema(msg_name: str) -> tuple[str, dict[str, Any]]:
+    """Schema of a decoded CAN frame: the DBC signals (SI units, NED/FRD; see aerial_hil.dbc) and direction."""
+    return f"hil.can.{msg_name}", _obj({"direction": _STR}, f"CAN {msg_name}, decoded with aerial_hil.dbc")

@@ -55,6 +55,7 @@ INTERNAL_FIELDS = (
     "x_surface",
     "force_est",
     "rejected_frames",
+    "tactile_age_s",
 )
 _IGNORE_RATES = (
     mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
