@@ -84,6 +84,8 @@ _START_TIMEOUT_S = 30.0
 _PKG_ROOT = str(Path(__file__).resolve().parents[1])
 _STOP = b""  # queue sentinel (a real record is never empty); compared by identity
 _F_SETPIPE_SZ = 1031  # Linux fcntl
+_dumps = orjson.dumps
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
 def bytes_schema(description: str = "") -> dict[str, str]:
@@ -327,11 +329,21 @@ class Recorder:
         if self._blocked:
             self._check_open()
         try:
-            data = orjson.dumps(payload, default=json_default, option=orjson.OPT_SERIALIZE_NUMPY)
+            data = _dumps(payload, default=json_default, option=_NUMPY)
         except (TypeError, ValueError, RecursionError) as e:  # orjson.JSONEncodeError is a TypeError
             self._encode_failed(topic, e)
             return
-        self._put(_PACK(_MSG, cid, sim_time_us, len(data)) + data)
+        record = _PACK(_MSG, cid, sim_time_us, len(data)) + data
+        # inlined _put (the hot path: ~25k calls per 10 s hover)
+        q = self._queue
+        if len(q) >= self._max_queue:
+            self._backpressure()
+        q.append(record)
+        pend = self._pend + len(record) + _RECORD_COST
+        if pend >= _BATCH_COST:
+            pend = 0
+            self._kick()
+        self._pend = pend
 
     def write_proto(self, topic: str, sim_time_us: int, msg: Message) -> None:
         """Serialise (``SerializeToString``) and queue a protobuf message."""
