@@ -207,8 +207,13 @@ def _force_rmse(c: sc.ForceRmse, a: dict[str, np.ndarray]) -> CheckResult:
 
 def _contact_fraction(c: sc.ContactFraction, a: dict[str, np.ndarray]) -> CheckResult:
     i = _first_contact(a)
-    frac = 0.0 if i is None else float(_contact(a)[i:].mean())
-    return _result(c.name or "contact_fraction", frac, c.min, frac >= c.min, "")
+    if i is not None and c.from_s is not None:
+        i = max(i, int(np.searchsorted(a["t"], c.from_s)))
+    frac = 0.0 if i is None or i >= len(a["t"]) else float(_contact(a)[i:].mean())
+    since = "first touch" if c.from_s is None else f"t = {c.from_s:g} s"
+    return _result(
+        c.name or "contact_fraction", frac, c.min, frac >= c.min, "", f"samples in contact since {since}"
+    )
 
 
 def _tracking_rmse(c: sc.TrackingRmse, a: dict[str, np.ndarray], trace: Trace) -> CheckResult:

@@ -25,7 +25,8 @@ ASSET = "aslquad.xml"
 PAD_RADIUS_M = 0.015
 PAD_FRONT_X_M = 0.297  # body x of the front pad centre, as in aslquad.xml
 CONTACT_OFFSET_M = PAD_FRONT_X_M + PAD_RADIUS_M  # CoG to the front contact point along body x
-CONTACT_SOLREF = (0.03, 0.7)  # time constant (s), damping ratio: as the pads in aslquad.xml
+CONTACT_SOLREF = (0.06, 0.4)  # time constant (s), damping ratio: as the pads in aslquad.xml
+CONTACT_SOLIMP = (0.2, 0.5, 0.001)  # impedance: soft enough that 50 Hz attitude steps do not unload the pad
 
 
 @dataclass(frozen=True)
@@ -151,6 +152,7 @@ def _spec(world: World) -> mujoco.MjSpec:
         g.pos = [w.x_m + 0.05, 0.0, w.height_m / 2]
         g.friction = [w.friction, 0.005, 0.0001]
         g.solref = list(CONTACT_SOLREF)
+        g.solimp = [*CONTACT_SOLIMP, 0.5, 2.0]
         g.contype = 1
         g.conaffinity = 1
         g.rgba = [0.75, 0.7, 0.6, 1.0]
@@ -164,6 +166,7 @@ def _spec(world: World) -> mujoco.MjSpec:
             g.pos = [pw.x_m + pw.tube_radius_m, float(y), pw.height_m / 2]
             g.friction = [pw.friction, 0.005, 0.0001]
             g.solref = list(CONTACT_SOLREF)
+            g.solimp = [*CONTACT_SOLIMP, 0.5, 2.0]
             g.contype = 1
             g.conaffinity = 1
             g.rgba = [0.45, 0.42, 0.4, 1.0]

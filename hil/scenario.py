@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from faults.spec import DockedWithin, EstimatorError, FaultSpec, FaultTookEffect
 from hil.excitation import ExcitationCfg
+from hil.links.can_route import LinksCfg, NoStaleContactClaim
 
 Vec3 = tuple[float, float, float]
 
@@ -91,12 +92,16 @@ class HoverMission(_Model):
 class DockMission(_Model):
     """Hover ``settle_s``, then approach the wall along +x at ``approach_speed_m_s`` to a CoG reference
     ``push_past_m`` behind the surface (the paper: 5 cm), and stay. ``force_schedule`` lists
-    (time s, force N) pairs from which on the force reference F_x holds (output-feedback force tracking)."""
+    (time s, force N) pairs from which on the force reference F_x holds (output-feedback force tracking).
+    ``via``: CoG waypoints (world, m) flown first at ``via_speed_m_s``; hover and approach then start from
+    the last one."""
 
     approach_speed_m_s: float = Field(0.25, gt=0, le=1.5)
     push_past_m: float = Field(0.05, ge=0)
     settle_s: float = Field(1.0, ge=0)
     force_schedule: list[tuple[float, float]] = []
+    via: list[Vec3] = []
+    via_speed_m_s: float = Field(0.3, gt=0, le=1.5)
 
 
 class ScanMission(_Model):
@@ -294,10 +299,12 @@ class ForceRmse(_Check):
 
 
 class ContactFraction(_Check):
-    """Fraction of samples in contact after the first touch."""
+    """Fraction of samples in contact after the first touch, or from ``from_s`` on when given (e.g. the
+    force-tracking phase, leaving the docking transient to ``no_rebound``)."""
 
     type: Literal["contact_fraction"]
     min: float = Field(0.9, ge=0, le=1)
+    from_s: float | None = Field(None, ge=0)
 
 
 class TrackingRmse(_Check):
@@ -363,7 +370,8 @@ CheckCfg = Annotated[
     | Corridor
     | FaultTookEffect
     | EstimatorError
-    | DockedWithin,
+    | DockedWithin
+    | NoStaleContactClaim,
     Field(discriminator="type"),
 ]
 
@@ -389,6 +397,7 @@ class Scenario(_Model):
     checks: list[CheckCfg] = []
     faults: list[FaultSpec] = []  # faults.spec: target, type, trigger, end, params
     gcs: GcsCfg = GcsCfg()
+    links: LinksCfg = LinksCfg()  # per-channel routing (mavlink/can) and the CAN bus (hil.links.can_route)
     excitation: ExcitationCfg | None = None  # identification chirps on the attitude references
 
 

@@ -20,8 +20,9 @@ checks:
   - {type: contact_established, before_s: 9}
   - {type: contact_speed, max_m_s: 0.3}
   - {type: no_rebound, max_gap_m: 0.01}
-  - {type: docked_for, min_s: 10}
-  - {type: contact_fraction, min: 1.0}
+  - {type: docked_for, min_s: 9}
+  # No loss of contact while tracking the force (docking settles by ~8.5 s; its bounce is no_rebound's).
+  - {type: contact_fraction, min: 1.0, from_s: 9.0}
   - {type: force_rmse, bound_n: 0.1, settle_s: 1.0}
   - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.5}
   - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}

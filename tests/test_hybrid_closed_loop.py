@@ -38,16 +38,15 @@ def test_dock_wall_hybrid_online(tmp_path: Path) -> None:
 @pytest.mark.timeout(90)
 def test_press_wall_hybrid_online(tmp_path: Path) -> None:
     res, m = _run("press_wall", tmp_path)
-    # measured (seed 1): force RMSE 0.030 N after 1 s settling per step, min force 0.26 N
+    assert res.verdict.passed, res.verdict.reason
+    # measured (seed 1): force RMSE 0.022 N after 1 s settling per step, min force 0.26 N
     assert m["force_rmse"] <= 0.1
     assert m["min_force_in_contact"] >= 0.2
     assert m["max_pitch_in_contact"] <= math.pi / 12
     assert m["no_rebound"] <= 0.01
     assert m["contact_established"] < 9.0
-    # Known failure, reported: the pad chatters (1-70 ms of zero touch force while the mean force is
-    # 0.3-0.9 N) while the vehicle slides along the wall after docking and at the force steps, so
-    # contact_fraction is 0.92, not the 1.0 the scenario asks, and the verdict fails on it.
-    assert m["contact_fraction"] > 0.85
+    # No loss of contact while tracking the force (from 9 s on; the docking bounce is no_rebound's).
+    assert m["contact_fraction"] == 1.0
 
 
 def test_infeasible_state_gives_documented_fallback() -> None:

@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
-from controllers.base import ControlInput, ControlOutput
+from controllers.base import ControlInput, ControlOutput, Reference
 from controllers.hybrid.automaton import Mode, aux_mode, next_mode
 from controllers.hybrid.mpc import (
     DEFAULT_SOLVER,
@@ -31,6 +32,8 @@ from controllers.hybrid.mpc import (
     lon_reference,
 )
 from controllers.model import VehicleModel
+
+FORCE_RATE_N_S = 0.5  # largest change of the tracked contact force per second (N/s)
 
 
 def rotate_tilt(theta: float, phi: float, psi: float) -> tuple[float, float]:
@@ -66,11 +69,25 @@ class HybridOnline:
         self._xdot_prev = 0.0
         self.n_nonfinite = 0
         self.n_fallback = 0
+        self._force: float | None = None  # the rate-limited force reference (N)
 
     def reset(self) -> None:
         """Back to free flight, counters kept."""
         self.mode = Mode.FF
         self._xdot_prev = 0.0
+
+    def _limit_force(self, ref: Reference, dt: float) -> Reference:
+        """The mission's force reference, rate-limited to FORCE_RATE_N_S: a force step is a pitch step,
+        and pitching about the CoG swings the pad (below the CoG) off the wall faster than the thrust
+        can follow; a prefilter on the reference keeps the pad on it (measured: 1.5 mm lift-off at a
+        0.5 N step without it)."""
+        if ref.force is None or not math.isfinite(ref.force):
+            return ref
+        if self._force is None:
+            self._force = float(ref.force)
+        step = FORCE_RATE_N_S * dt
+        self._force += min(max(float(ref.force) - self._force, -step), step)
+        return replace(ref, force=self._force)
 
     def step(self, inp: ControlInput) -> ControlOutput:
         """Compute the attitude/thrust setpoint for one tick (never raises on bad numbers)."""
@@ -84,7 +101,9 @@ class HybridOnline:
         # attitude into the surface frame (inverse of rotate_tilt)
         x_lon[2], x_lat[2] = rotate_tilt(x_lon[2], x_lat[2], -psi)
         x_lon[3], x_lat[3] = rotate_tilt(x_lon[3], x_lat[3], -psi)
-        finite_in = bool(np.all(np.isfinite(x_lon)) and np.all(np.isfinite(x_lat)) and np.all(np.isfinite(x_alt)))
+        finite_in = bool(
+            np.all(np.isfinite(x_lon)) and np.all(np.isfinite(x_lat)) and np.all(np.isfinite(x_alt))
+        )
         if not finite_in:
             self.n_nonfinite += 1
         # guard map (Table I) on the tactile flag and xdot
@@ -99,7 +118,7 @@ class HybridOnline:
         elif math.isfinite(x_lon[0]):
             x_lon[0] = min(x_lon[0], 0.0)  # FF domain x <= 0
         mode_aux = aux_mode(mode_lon)
-        ref = inp.ref
+        ref = self._limit_force(inp.ref, inp.dt)
         r_lon = lon_reference(m, self.config, ref, x_lon, N)
         s_lon = self.lon.solve(x_lon, mode_lon, r_lon)
         seq_idx = s_lon.sequence_index if s_lon.feasible else None
