@@ -89,6 +89,7 @@ class FaultEngine:
         self._by_channel: dict[str, list[SensorFault]] = {}
         self._links: list[LinkFault] = []
         self._has_world = False
+        self._isolate = False
         self._runtime = 0
         for spec in runner.sc.faults:
             self.add(spec)
@@ -194,6 +195,10 @@ class FaultEngine:
         return out
 
     def _bytes(self, direction: str, data: bytes) -> bytes | None:
+        link = self.runner.link
+        if self._isolate and link is not None:
+            link.flush()  # the altered frame before this one leaves in a datagram of its own
+            self._isolate = False
         out = data
         for f in self._links:
             if f.active:
@@ -201,6 +206,11 @@ class FaultEngine:
                 if changed is None:
                     return None
                 out = changed
+        if out is not data and link is not None:
+            # Altered bytes travel alone: a corrupted length field must not swallow the frames that share
+            # its datagram (the spared lockstep tick among them).
+            link.flush()
+            self._isolate = True
         return out
 
     def _rx(self, runner: Runner, frame: Received) -> None:

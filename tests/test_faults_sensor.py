@@ -124,10 +124,22 @@ def test_intermittent_drops_about_drop_p_seeded() -> None:
 
 def test_a_real_run_shows_sensor_faults_on_the_wire(tmp_path: Path) -> None:
     faults = [
-        {"name": "slow_att", "target": "attitude", "type": "slow", "params": {"rate_hz": 50},
-         "trigger": {"kind": "time", "t_s": 1.0}, "end": {"kind": "duration", "s": 0.5}},
-        {"name": "wrong_mocap", "target": "mocap", "type": "wrong", "params": {"offset": [0.02, 0, 0]},
-         "trigger": {"kind": "time", "t_s": 1.0}, "end": {"kind": "duration", "s": 0.5}},
+        {
+            "name": "slow_att",
+            "target": "attitude",
+            "type": "slow",
+            "params": {"rate_hz": 50},
+            "trigger": {"kind": "time", "t_s": 1.0},
+            "end": {"kind": "duration", "s": 0.5},
+        },
+        {
+            "name": "wrong_mocap",
+            "target": "mocap",
+            "type": "wrong",
+            "params": {"offset": [0.02, 0, 0]},
+            "trigger": {"kind": "time", "t_s": 1.0},
+            "end": {"kind": "duration", "s": 0.5},
+        },
     ]
     code, out, rec = run_faults(tmp_path, faults, duration_s=2.5, checks=[])
     assert code == 0, out
@@ -139,5 +151,5 @@ def test_a_real_run_shows_sensor_faults_on_the_wire(tmp_path: Path) -> None:
     moc = {t: d for t, d in read_json(rec, "/bus/mavlink/ATT_POS_MOCAP") if d["direction"] == "plant->ctrl"}
     truth = {t: d["pos"] for t, d in read_json(rec, "/sim/truth/state")}
     dx_in = [moc[t]["x"] - truth[t][0] for t in moc if 1.0e6 <= t < 1.5e6]
-    dx_out = [moc[t]["x"] - truth[t][0] for t in moc if 1.6e6 <= t]
+    dx_out = [moc[t]["x"] - truth[t][0] for t in moc if t >= 1.6e6]
     assert np.mean(dx_in) == pytest.approx(0.02, abs=0.003) and abs(np.mean(dx_out)) < 0.003

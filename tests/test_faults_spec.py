@@ -48,7 +48,9 @@ def yaml_data(faults: list[dict[str, object]]) -> dict[str, object]:
 
 def test_params_trigger_and_end_are_validated() -> None:
     with pytest.raises(ScenarioError, match="params of corruption"):
-        parse_scenario(yaml_data([{**MOCAP_OFF, "target": "mavlink", "type": "corruption", "params": {"rate": 1}}]))
+        parse_scenario(
+            yaml_data([{**MOCAP_OFF, "target": "mavlink", "type": "corruption", "params": {"rate": 1}}])
+        )
     with pytest.raises(ScenarioError, match="trigger"):
         parse_scenario(yaml_data([{**MOCAP_OFF, "trigger": {"kind": "sunrise"}}]))
     with pytest.raises(ScenarioError, match="end"):
