@@ -11,7 +11,7 @@ import pytest
 
 from faults.engine import _CLASSES
 from faults.sensor import SensorFault
-from faults.spec import FaultSpec
+from faults.spec import AtTime, FaultSpec
 from hil.links.frames import quat_to_euler
 from hil.plant import Plant, VehicleParams, World
 from hil.recording import read_json
@@ -34,7 +34,7 @@ def _frames(channel: str, n: int, period_us: int) -> list[SensorFrame]:
 
 
 def _fault(channel: str, kind: str, **params: Any) -> SensorFault:
-    spec = FaultSpec(target=channel, type=kind, trigger={"kind": "time", "t_s": 0}, params=params)
+    spec = FaultSpec(target=channel, type=kind, trigger=AtTime(kind="time", t_s=0), params=params)
     f = _CLASSES["sensor"][kind](spec, "f", np.random.default_rng(1))
     assert isinstance(f, SensorFault)
     return f

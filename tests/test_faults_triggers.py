@@ -78,13 +78,13 @@ def test_mode_trigger_and_contact_end_follow_the_touch_sensor() -> None:
 
 
 def test_random_trigger_is_deterministic_per_seed() -> None:
-    r = fs.Random(kind="random", from_s=1.0, to_s=5.0)
+    r = fs.Random(kind="random", from_s=1.0, to_s=5.0, probability=1.0)
     a = TriggerState(r, np.random.default_rng(np.random.SeedSequence([7, 0xFA17, 0])))
     b = TriggerState(r, np.random.default_rng(np.random.SeedSequence([7, 0xFA17, 0])))
     c = TriggerState(r, np.random.default_rng(np.random.SeedSequence([8, 0xFA17, 0])))
     assert a.at_us == b.at_us != c.at_us
     assert a.at_us is not None and 1_000_000 <= a.at_us <= 5_000_000
-    never = TriggerState(fs.Random(kind="random", to_s=1.0, probability=0.0), np.random.default_rng(0))
+    never = TriggerState(fs.Random(kind="random", from_s=0.0, to_s=1.0, probability=0.0), np.random.default_rng(0))
     assert never.skipped and not never.fires(_ctx(_plant_at(0.5)))
 
 
