@@ -58,8 +58,9 @@ MessageName = Literal[
     "MOCAP_POSITION",
     "MOCAP_POSITION_Z",
 ]
-#: Arbitration id of the injected error frames: CAN_ERR_PROT (protocol violation), SocketCAN error class.
-ERROR_FRAME_ID = 0x20000080
+#: Arbitration id of the injected error frames: the error class CAN_ERR_PROT (protocol violation) of
+#: SocketCAN, without its CAN_ERR_FLAG bit (python-can keeps only the 29-bit id).
+ERROR_FRAME_ID = 0x00000080
 
 
 class _Model(BaseModel):

@@ -236,9 +236,18 @@ class CanBridge:
                     not msg.is_error_frame,
                     "error frame" if msg.is_error_frame else "",
                 )
-            while self.second.recv(0.0) is not None:  # the second node only talks; keep its queue empty
-                pass
+            self._discard(self.second)
         self._drain()
+
+    @staticmethod
+    def _discard(bus: can.BusABC) -> None:
+        """Empty ``bus``'s receive queue (the second node only talks), bad datagrams included."""
+        for _ in range(10_000):
+            try:
+                if bus.recv(0.0) is None:
+                    return
+            except can.CanError:
+                continue
 
     def _name(self, frame_id: int) -> str:
         try:

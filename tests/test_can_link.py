@@ -194,7 +194,9 @@ def test_can_logger_process_records_the_harness_frames_decoded_with_the_dbc(tmp_
     mocap_z = [_decode(db, fid, data) for fid, data in logged if fid == 0x111]
     truth = dict(read_json(rec, "/sim/truth/state"))
     assert len(mocap_z) == 200
-    assert all(abs(v["z_m"] + truth[int(v["time_us"])]["pos"][2]) < 0.003 for v in mocap_z)  # NED z = -world z
+    assert all(
+        abs(v["z_m"] + truth[int(v["time_us"])]["pos"][2]) < 0.003 for v in mocap_z
+    )  # NED z = -world z
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -204,22 +206,26 @@ def test_can_logger_process_records_the_harness_frames_decoded_with_the_dbc(tmp_
 def test_bus_off_while_docked_passes_with_the_stale_rule_and_fails_a_controller_that_holds_contact(
     tmp_path: Path,
 ) -> None:
-    path = SCENARIOS / "dock_wall_can_busoff.yaml"
-    sc = load_scenario(path)
+    sc = load_scenario(SCENARIOS / "dock_wall_can_busoff.yaml")
     assert sc.links.can.faults[0].type == "bus_off"
-    good = hil("run", str(path), "--out", str(tmp_path / "good"), "-q")
-    bad = hil(
-        "run",
-        str(path),
-        "--out",
-        str(tmp_path / "bad"),
-        "-q",
-        "--controller",
-        _node("--tactile-timeout-s inf"),
-    )
-    assert good.returncode == 0, good.stdout + good.stderr
-    assert bad.returncode == 1, bad.stdout + bad.stderr
-    assert "check no_stale_contact_claim failed" in bad.stdout
+    path = write_scenario(tmp_path / "busoff.yaml", "dock_wall_can_busoff.yaml", duration_s=10.5, checks=[
+        {"type": "no_stale_contact_claim", "max_age_s": 0.05},
+        {"type": "contact_established", "before_s": 9},
+        {"type": "deadline_misses", "max": 0},
+    ])  # fmt: skip
+    cmd = [PY, "-m", "hil.cli", "run", str(path), "-q", "--out"]
+    runs = {  # both at once: separate processes, separate free ports
+        "good": subprocess.Popen([*cmd, str(tmp_path / "good")], stdout=subprocess.PIPE, text=True),
+        "bad": subprocess.Popen(
+            [*cmd, str(tmp_path / "bad"), "--controller", _node("--tactile-timeout-s inf")],
+            stdout=subprocess.PIPE,
+            text=True,
+        ),
+    }
+    out = {k: p.communicate(timeout=80)[0] for k, p in runs.items()}
+    assert runs["good"].returncode == 0, out["good"]
+    assert runs["bad"].returncode == 1, out["bad"]
+    assert "check no_stale_contact_claim failed" in out["bad"]
     for which, stale_claims in (("good", 0), ("bad", 22)):
         rec = _recording(tmp_path / which, "dock_wall_can_busoff")
         raw_t = [t for t, d in _raw(rec) if d["direction"] == "plant->ctrl"]
