@@ -565,7 +565,13 @@ class Recorder:
                 code = self._proc.wait()
                 self._close_error = f"the writer process did not finish within {self._close_timeout_s:g} s"
             if self._result is None and self._close_error is None:
-                self._close_error = f"the writer process exited with code {code} without finishing"
+                if code == 0 and self.path.exists() and not self.partial_path.exists():
+                    # finished, but its DONE line was lost (a signal handler's close() interrupted
+                    # this one mid-read): the counters are those of its last flush
+                    m, b, f, e = self._live
+                    self._result = {"ok": True, "messages": m, "bytes": b, "flushes": f, "errors": e}
+                else:
+                    self._close_error = f"the writer process exited with code {code} without finishing"
             with contextlib.suppress(OSError):
                 assert self._proc.stdout is not None
                 self._proc.stdout.close()
