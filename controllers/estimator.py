@@ -21,6 +21,8 @@ from hil.links.frames import quat_to_euler
 
 CONTACT_FORCE_N = 0.05  # a pad force above this is contact (the sensor reads 0 in free air)
 IMU_MAX_AGE_US = 20_000  # an IMU sample older than this is not used; the model takes over
+# A pad reading older than this (sim s) is stale: contact unknown, which counts as no contact.
+TACTILE_TIMEOUT_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,8 @@ class Estimator:
         self.last_mocap_us: int | None = None
         self.initialised = False
         self.touch = {"front": 0.0, "back": 0.0}
+        self.touch_t: dict[str, int | None] = {"front": None, "back": None}  # sim us of each pad reading
+        self.tactile_timeout_s = TACTILE_TIMEOUT_S  # math.inf: hold the last reading forever
         self.rejected = 0
 
     # -- inputs --------------------------------------------------------------------------------
@@ -140,12 +144,29 @@ class Estimator:
         if not self._finite(force_n):
             return
         self.touch[pad] = float(force_n)
+        self.touch_t[pad] = t_us
         if self.contact:
             self._clamp_to_surface(reset=True)
 
     @property
     def contact(self) -> bool:
-        return max(self.touch.values()) > CONTACT_FORCE_N
+        """A pad with a fresh reading (<= tactile_timeout_s old at the estimate's time) above CONTACT_FORCE_N."""
+        now = self.t_us or 0
+        for pad, f in self.touch.items():
+            t = self.touch_t[pad]
+            if f > CONTACT_FORCE_N and t is not None and (now - t) * 1e-6 <= self.tactile_timeout_s:
+                return True
+        return False
+
+    def tactile_age_s(self) -> float:
+        """Age (sim s) of the newest pad reading at the estimate's time; inf before the first."""
+        ts = [t for t in self.touch_t.values() if t is not None]
+        return math.inf if not ts else max(((self.t_us or 0) - max(ts)) * 1e-6, 0.0)
+
+    def invalidate_tactile(self, pad: str) -> None:
+        """Forget ``pad``'s reading (a conflicting or frozen source): contact unknown = no contact."""
+        self.touch[pad] = 0.0
+        self.touch_t[pad] = None
 
     # -- the model -------------------------------------------------------------------------------
     def predict(self, t_us: int) -> None:

@@ -22,7 +22,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controllers.base import ControlInput, Controller, Reference
-from controllers.estimator import Estimator
+from controllers.can_input import CanInput
+from controllers.estimator import TACTILE_TIMEOUT_S, Estimator
 from controllers.model import VehicleModel
 from hil.links import protocol
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
@@ -42,9 +43,9 @@ def make_controller(name: str, model: VehicleModel) -> Controller:
 
         return HybridOnline(model)
     if name == "hybrid-explicit":
-        from controllers.hybrid.explicit import HybridExplicit  # type: ignore[import-not-found]
+        from controllers.hybrid.explicit import HybridExplicit
 
-        return HybridExplicit(model)  # type: ignore[no-any-return]
+        return HybridExplicit(model)
     raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
 
 
@@ -67,6 +68,7 @@ class Node:
         link: MavlinkEndpoint,
         surface_x: float | None,
         contact_offset: float,
+        can: CanInput | None = None,
     ) -> None:
         self.ctrl = controller
         self.est = estimator
@@ -77,6 +79,7 @@ class Node:
         self.have_ref = False
         self.last_tick_us = -1
         self.rejected = 0
+        self.can = can  # routed sensor channels over CAN, drained before every tick
 
     def _reference(self, msg: Any) -> None:
         vals = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.yaw]
@@ -116,6 +119,8 @@ class Node:
     def tick(self, t_us: int) -> None:
         """Answer the tick at sim time ``t_us``: internals first, then the setpoint (which closes it)."""
         self.last_tick_us = t_us
+        if self.can is not None:
+            self.can.before_tick(t_us)
         self.est.predict(t_us)
         e = self.est.estimate()
         xs = self.est.x_surface()
@@ -147,7 +152,11 @@ class Node:
             "est_sigma_pos": e.sigma_pos,
             "mocap_age_s": e.mocap_age_s if math.isfinite(e.mocap_age_s) else -1.0,
             "x_surface": x,
-            "rejected_frames": self.rejected + self.est.rejected + self.link.stats.rx_bad,
+            "rejected_frames": self.rejected
+            + self.est.rejected
+            + self.link.stats.rx_bad
+            + (self.can.rejected if self.can is not None else 0),
+            "tactile_age_s": min(self.est.tactile_age_s(), 1e6),
         }
         for key in ("mode_lon", "mode_lat", "mode_alt"):
             internals.setdefault(key, 1.0 if out.mode == "PI" else 0.0)
@@ -180,7 +189,15 @@ def serve(args: argparse.Namespace) -> int:
     remote = parse_url(args.mavlink)
     link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT, (LOOPBACK, 0), remote=remote)
     ctrl = make_controller(args.controller, model)
-    node = Node(ctrl, Estimator(model, surface_x, offset), link, surface_x, offset)
+    if cfg.get("guards_ned") and args.controller.startswith("hybrid-"):
+        # known obstacles: the coupled law (14) near a guard, the decoupled law elsewhere
+        from controllers.hybrid.obstacle import ObstacleAvoidance
+
+        ctrl = ObstacleAvoidance.from_config(ctrl, cfg, model)
+    est = Estimator(model, surface_x, offset)
+    est.tactile_timeout_s = args.tactile_timeout_s
+    can_in = CanInput.from_config(cfg["can"], est) if cfg.get("can") else None
+    node = Node(ctrl, est, link, surface_x, offset, can_in)
     stop = {"flag": False}
 
     def _stop(_s: int, _f: Any) -> None:
@@ -193,6 +210,7 @@ def serve(args: argparse.Namespace) -> int:
     last_rx = time.monotonic()
     last_hb = 0.0
     bad_seen = 0
+    can_bad_seen = 0
     while not stop["flag"]:
         now = time.monotonic()
         if not connected and now - last_hb > 0.5:
@@ -203,7 +221,7 @@ def serve(args: argparse.Namespace) -> int:
             last_rx = now
         elif now - last_rx > args.idle_timeout:
             log.warning("no frame from the harness for %.0f s; exiting", args.idle_timeout)
-            return 0
+            break
         for f in frames:
             if f.msg is None:
                 continue
@@ -216,16 +234,33 @@ def serve(args: argparse.Namespace) -> int:
         if link.stats.rx_bad > bad_seen:
             log.warning("bad frames received: %d so far", link.stats.rx_bad)
             bad_seen = link.stats.rx_bad
+        if can_in is not None and can_in.rejected + can_in.link.error_frames > can_bad_seen:
+            can_bad_seen = can_in.rejected + can_in.link.error_frames
+            log.warning("CAN frames rejected or error frames: %s", can_in.stats())
+    if can_in is not None:
+        log.info("CAN counters at exit: %s", can_in.stats())
+        can_in.close()
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``hil-controller``."""
+    """Entry point of ``hil-controller`` (``hil-controller build ...`` builds the explicit tables)."""
+    rest = sys.argv[1:] if argv is None else argv
+    if rest and rest[0] == "build":
+        from controllers.hybrid.tables import build_main
+
+        return build_main(rest[1:])
     p = argparse.ArgumentParser(prog="hil-controller", description=__doc__.splitlines()[0])
     p.add_argument("--controller", default="baseline", choices=CONTROLLERS)
     p.add_argument("--mavlink", required=True, help="the harness's endpoint, udp:127.0.0.1:PORT")
     p.add_argument("--config", help="the run's controller config (JSON written by the harness)")
     p.add_argument("--model", help="VehicleModel overrides (YAML), e.g. identified attitude parameters")
+    p.add_argument(
+        "--tactile-timeout-s",
+        type=float,
+        default=TACTILE_TIMEOUT_S,
+        help="tactile older than this (sim s) is contact unknown = no contact; inf holds the last reading",
+    )
     p.add_argument("--idle-timeout", type=float, default=30.0, help="exit after this long without frames (s)")
     args = p.parse_args(argv)
     logging.basicConfig(

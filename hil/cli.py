@@ -17,7 +17,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from hil.recording import RecordingError, recover
-from hil.runner import RunResult, check_table, run
+from hil.runner import RunResult, StartInfo, check_table, run
 from hil.scenario import Scenario, ScenarioError, load_scenario
 from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
@@ -71,7 +71,18 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             controller=args.controller,
             scenario_path=path,
             on_progress=progress,
+            gcs_port=args.gcs_port,
+            gcs_wait_s=args.gcs_wait,
+            on_start=_announce_gcs,
         )
+
+
+def _announce_gcs(info: StartInfo) -> None:
+    if info.gcs_port is not None:  # one line a script can read (tests pass --gcs-port 0)
+        sys.stdout.write(
+            f"ground station: udp 127.0.0.1:{info.gcs_port} (udpout://127.0.0.1:{info.gcs_port})\n"
+        )
+        sys.stdout.flush()
 
 
 def _passthrough(args: argparse.Namespace) -> list[str]:
@@ -164,7 +175,7 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 
 
 # Modules that add their own subcommand: each has ``register(subparsers)`` setting ``func(args, console)``.
-_COMMAND_MODULES: tuple[str, ...] = ("hil.review", "hil.export", "hil.report")
+_COMMAND_MODULES: tuple[str, ...] = ("hil.review", "hil.export", "hil.report", "hil.inject", "hil.identify")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,6 +194,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
         "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
+    )
+    r.add_argument(
+        "--gcs-port",
+        type=int,
+        help="ground-station UDP port on 127.0.0.1 (default: the scenario's, 14550; 0: a free one)",
+    )
+    r.add_argument(
+        "--gcs-wait",
+        type=float,
+        help="hold sim time 0 up to this many wall seconds for a ground station to connect",
     )
     r.add_argument("--junit", help="write a JUnit XML report here")
     r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")

@@ -28,10 +28,13 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 
+from faults.engine import FaultEngine
 from hil import topics
+from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
 from hil.excitation import ExcitationHook
+from hil.gcs import GroundStation
 from hil.links import protocol
 from hil.links.frames import world_to_ned
 from hil.links.udp import LOOPBACK, MavlinkEndpoint, Received
@@ -88,6 +91,7 @@ class StartInfo:
     controller_addr: tuple[str, int] | None
     controller_pid: int
     recording: Path
+    gcs_port: int | None = None  # the ground-station endpoint (hil.gcs), None when off
 
 
 def controller_command(
@@ -169,6 +173,8 @@ class Runner:
         scenario_path: Path | None = None,
         on_progress: Callable[[float, float], None] | None = None,
         on_start: Callable[[StartInfo], None] | None = None,
+        gcs_port: int | None = None,
+        gcs_wait_s: float | None = None,
     ) -> None:
         self.sc = scenario
         self.seed = scenario.seed if seed is None else seed
@@ -216,6 +222,18 @@ class Runner:
         self.step_hooks: list[Callable[[Runner], None]] = []
         if scenario.excitation is not None:
             self.step_hooks.append(ExcitationHook(scenario.excitation))
+        self.controller_model = self._controller_model()
+        # More hooks for faults and the ground station: while lockstep waits for the controller, on each
+        # frame received from it, and once the run is over (before the checks).
+        self.wait_hooks: list[Callable[[Runner], None]] = []
+        self.rx_hooks: list[Callable[[Runner, Received], None]] = []
+        self.end_hooks: list[Callable[[Runner], None]] = []
+        g = scenario.gcs
+        port = g.port if gcs_port is None else gcs_port
+        wait = g.wait_s if gcs_wait_s is None else gcs_wait_s
+        self.gcs = None if port is None else GroundStation(self, port, wait, g.max_rtf)
+        self.faults = FaultEngine(self)
+        self.can = CanBridge(self)  # routed channels over CAN, /bus/can/*, CAN faults (hil.can_bridge)
 
     def _controller_model(self) -> Path | None:
         """The scenario's ``controller_model`` file, relative to the scenario file; ScenarioError if missing."""
@@ -298,6 +316,8 @@ class Runner:
             if got is None:
                 return
             frame = got
+        if self.can.publish(frame):
+            return
         t = frame.t_us
         d = frame.data
         if frame.channel == "attitude":
@@ -315,6 +335,8 @@ class Runner:
         answered = False
         for f in frames:
             self._record_raw("ctrl->plant", f.data, f.msg, f.error)
+            for rx in self.rx_hooks:
+                rx(self, f)
             if f.msg is None:
                 self.log("warning", f"bad frame from controller ({f.error}, {len(f.data)} bytes)")
                 continue
@@ -480,12 +502,13 @@ class Runner:
                     ],
                     "control_period_s": self.ctrl_period_us / 1e6,
                     "lockstep": self.mode == "lockstep",
+                    "can": self.can.open(),  # bus parameters when a channel is routed over CAN
                 }
             )
         )
         self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
         url = f"udp:{LOOPBACK}:{self.link.port}"
-        argv = controller_command(self.controller_spec, url, cfg_path, self._controller_model())
+        argv = controller_command(self.controller_spec, url, cfg_path, self.controller_model)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -530,7 +553,15 @@ class Runner:
                 run_error = self._connect(clock)
                 if run_error is None:
                     if self.on_start is not None:
-                        self.on_start(StartInfo(self.link.port, self.link.remote, self.proc.pid, path))
+                        self.on_start(
+                            StartInfo(
+                                self.link.port,
+                                self.link.remote,
+                                self.proc.pid,
+                                path,
+                                self.gcs.port if self.gcs else None,
+                            )
+                        )
                     run_error = self._loop(clock, t0_wall_ns // 1000)
         except RunInterrupted as exc:
             run_error = f"interrupted by {exc} at t={self.plant.t_us / 1e6:.3f} s"
@@ -538,6 +569,8 @@ class Runner:
             for s, h in old.items():
                 signal.signal(s, h)
             self._stop_controller()
+            for hook in self.end_hooks:
+                hook(self)
         self.trace.deadline_misses = clock.stats.misses
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
@@ -609,6 +642,8 @@ class Runner:
                     if dead:
                         err.append(dead)
                         return True
+                    for hook in self.wait_hooks:
+                        hook(self)
                     return self._handle(self.link.poll(timeout), tick_ms)
 
                 self.link.flush()

@@ -8,7 +8,7 @@ world:
 start: {pos: [0.5, 0.0, 1.0]}
 mission:
   dock: {approach_speed_m_s: 0.25, push_past_m: 0.05, settle_s: 1.0}
-controller: baseline
+controller: hybrid-online
 checks:
   - {type: contact_established, before_s: 9}
   - {type: contact_speed, max_m_s: 0.3}

@@ -65,7 +65,14 @@ def _hit_and_run(poly, rng, n):
     return out
 
 
-CASES = [("lon", Mode.FF), ("lon", Mode.PI), ("lat", Mode.FF), ("lat", Mode.PI), ("alt", Mode.FF), ("alt", Mode.PI)]
+CASES = [
+    ("lon", Mode.FF),
+    ("lon", Mode.PI),
+    ("lat", Mode.FF),
+    ("lat", Mode.PI),
+    ("alt", Mode.FF),
+    ("alt", Mode.PI),
+]
 
 
 @pytest.mark.timeout(30)
