@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -240,7 +239,8 @@ def test_closed_loop_scenario_has_zero_penetration(tmp_path: Path) -> None:
     assert "no_penetration" in text
     checks = _find_checks(json.loads(text))
     pen = next(c for c in checks if c.get("name") == "no_penetration")
-    assert pen["passed"] is True and math.isclose(float(pen["measured"]), 0.0, abs_tol=0.0)
+    measured = pen["measured"]
+    assert pen["passed"] is True and isinstance(measured, int | float) and measured == 0.0
 
 
 def _find_checks(obj: object) -> list[dict[str, object]]:

@@ -738,3 +738,51 @@ class ObstacleAvoidance:
             mode="FF",
             internals=internals,
         )
+
+
+def explicit_probe(mpc: CoupledMPC, max_seconds: float = 120.0, box: int = 0) -> dict[str, float]:
+    """Cost of the explicit table of (14): build the multiparametric QP of ONE face sequence (the
+    constant front face x- of guard ``box``, no braking row) with ``controllers.hybrid.mpqp`` for at
+    most ``max_seconds`` of CPU. Parameter z = [s0 (10), constant position reference r (3)] over a box
+    in front of the face (the terminal target is r, kept outside the guard). Returns the solver's stats
+    (regions, complete, seconds, ...) plus the parameter and decision dimensions."""
+    from controllers.hybrid.mpqp import MPQP, solve_mpqp
+
+    N, n = mpc.N, NX
+    g = mpc.guards[box]
+    face_x = float(g.center[0] - g.half_size[0])
+    Er = np.zeros(((N + 1) * n, 3))
+    for k in range(N + 1):
+        for a in range(3):
+            Er[k * n + POS[a], a] = 1.0
+    F = mpc.SutW2 @ np.hstack([mpc.Sx, -Er])
+    c = mpc.SutW2 @ mpc.sc
+    nu = N * NU
+    rows_A = [np.eye(nu), -np.eye(nu), mpc.A_base, mpc.A_term]
+    rows_b = [mpc.u_max, mpc.u_max, mpc.g0_base, mpc.g0_term]
+    rows_S = [
+        np.zeros((nu, n + 3)),
+        np.zeros((nu, n + 3)),
+        np.hstack([-mpc.Gx_base, np.zeros((mpc.Gx_base.shape[0], 3))]),
+        np.hstack([-mpc.Gx_term, mpc.P_term]),
+    ]
+    for k in range(2, N + 1):  # face x- at steps 2..N (step 1 is decided by s0 alone)
+        row = mpc.Su_pos[k, 0]
+        nrm = float(np.linalg.norm(row))
+        rows_A.append(row[None, :] / nrm)
+        rows_b.append(np.array([(face_x - mpc.sc_pos[k, 0]) / nrm]))
+        rows_S.append(np.hstack([-mpc.Sx_pos[k, 0][None, :], np.zeros((1, 3))]) / nrm)
+    A = np.vstack(rows_A)
+    lo = np.array(
+        [face_x - 1.0, -1.0, -0.2, -2.0, g.center[1] - 1.0, -1.0, -0.2, -2.0, g.center[2] - 1.0, -1.0]
+    )
+    hi = np.array([face_x - 0.01, 1.0, 0.2, 2.0, g.center[1] + 1.0, 1.0, 0.2, 2.0, g.center[2] + 1.0, 1.0])
+    lo = np.concatenate([lo, [face_x - 1.0, g.center[1] - 1.0, g.center[2] - 1.0]])
+    hi = np.concatenate([hi, [face_x - 0.02, g.center[1] + 1.0, g.center[2] + 1.0]])
+    p = MPQP(
+        mpc.Hqp, F, c, A, np.concatenate(rows_b), np.vstack(rows_S), np.zeros(A.shape[0], dtype=bool), lo, hi
+    )
+    sol = solve_mpqp(p, max_seconds=max_seconds, max_rounds=3, n_check=300)
+    stats = dict(sol.stats)
+    stats.update({"d": float(p.d), "nu": float(nu), "m": float(A.shape[0])})
+    return stats
