@@ -170,6 +170,8 @@ class _Explorer:
             Az = p.Az @ D
             bz = p.bz - p.Az @ self.mid
             nz = np.linalg.norm(Az, axis=1)
+            if np.any(nz < 1e-12):
+                raise ValueError("parameter-set rows Az must be nonzero")
             rows.append(Az / nz[:, None])
             rhs.append(bz / nz)
         self.Gz = np.vstack(rows)
@@ -185,6 +187,7 @@ class _Explorer:
         self.n_rejected = 0
         self.rng = np.random.default_rng(0)
         self._deep: np.ndarray | None = None
+        self.deadline = math.inf
 
     # --- QP at a point -------------------------------------------------------------------------------
     def qp(self, xi: np.ndarray) -> tuple[int, ...] | None:
@@ -309,7 +312,7 @@ class _Explorer:
             v = self.rng.normal(size=d)
             return np.asarray(v / np.linalg.norm(v))
 
-        while stack and len(self.regions) < self.max_regions:
+        while stack and len(self.regions) < self.max_regions and time.process_time() < self.deadline:
             xi = stack.pop()
             act = self.qp(xi)
             if act is None or act in self.seen:
@@ -429,15 +432,19 @@ def solve_mpqp(
     tol_radius: float = 1e-7,
     step: float = 1e-5,
     max_regions: int = 200_000,
+    max_seconds: float = math.inf,
 ) -> MPQPSolution:
     """Explore the critical regions of ``p``; regions in z coordinates (radius in scaled units).
 
     ``n_check`` random points per hole-filling round; the exploration stops when a round finds no
-    feasible uncovered point (or after ``max_rounds`` rounds). Stats: regions, qps, lps, rounds,
-    holes (uncovered feasible points found in the last round), seconds.
+    feasible uncovered point (or after ``max_rounds`` rounds, ``max_regions`` regions or ``max_seconds`` of CPU time).
+    Stats: regions, qps, lps, rounds, holes (uncovered feasible points found in the last round),
+    complete (1 when the last round found no hole within the limits), seconds.
     """
     t0 = time.perf_counter()
     ex = _Explorer(p, tol_radius, step, max_regions)
+    c0 = time.process_time()
+    ex.deadline = c0 + max_seconds
     rng = np.random.default_rng(seed)
     for xi in ex.sample(rng, 2 * n_seeds):
         if ex.qp(xi) is not None and not ex.covered(xi[None, :])[0]:
@@ -455,7 +462,7 @@ def solve_mpqp(
                     continue  # filled meanwhile
                 holes += 1
                 ex.explore(P[j])
-        if holes == 0 or len(ex.regions) >= max_regions:
+        if holes == 0 or len(ex.regions) >= max_regions or time.process_time() > ex.deadline:
             break
     regions = [_to_z(ex, r) for r in ex.regions]
     stats = {
@@ -465,7 +472,11 @@ def solve_mpqp(
         "rejected": float(ex.n_rejected),
         "rounds": float(rounds),
         "holes_last_round": float(holes),
+        "complete": float(
+            holes == 0 and time.process_time() <= ex.deadline and len(ex.regions) < max_regions
+        ),
         "seconds": time.perf_counter() - t0,
+        "cpu_seconds": time.process_time() - c0,
     }
     if not math.isfinite(stats["seconds"]):
         stats["seconds"] = -1.0

@@ -1,0 +1,193 @@
+"""Explicit vs online hybrid MPC: per-step times (Algorithm 1 sequential, indexed) and agreement.
+
+``bench_explicit`` times, on seeded random feasible states of each table's envelope, one step of each
+subsystem as the controller runs it (lon: every admissible sequence; lat/alt: along the constant-mode
+sequence), for the online solvers (mpc.py's HybridMPC.solve), the explicit law by Algorithm 1
+(``table_traversal``) and by the k-d index (``Table.lookup``), from (x0, mode, mref) to u0.
+``verify_explicit`` compares the explicit input with (a) the exact optimum of mpc.py's QPs (rows
+normalised, daqp primal tolerance 1e-10, same sequence selection as HybridMPC.solve) and (b) mpc.py's
+own solve. Times in microseconds, wall clock, this process.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.explicit import (
+    SUBSYSTEMS,
+    ExplicitMPC,
+    Table,
+    accurate_solve,
+    sample_envelope,
+    table_specs,
+)
+from controllers.hybrid.mpc import SOLVERS, HybridMPC, MPCReference, build_specs
+from controllers.hybrid.parametric import RawQP, raw_qp
+from controllers.hybrid.tables import default_table_path, load_tables
+from controllers.model import VehicleModel
+
+Case = tuple[str, Mode, np.ndarray, MPCReference]
+
+
+def _seq_index(mpc: HybridMPC, sub: str, mode: Mode) -> int | None:
+    return None if sub == "lon" else mpc.sequences.index((mode,) * mpc.spec.N)
+
+
+def envelope_cases(specs: Any, mpcs: dict[str, HybridMPC], n: int, seed: int) -> dict[str, list[Case]]:
+    """n seeded states per subsystem (half FF, half PI) inside the tables' envelope, online-feasible."""
+    rng = np.random.default_rng(seed)
+    out: dict[str, list[Case]] = {s: [] for s in SUBSYSTEMS}
+    tss = table_specs(specs.model, specs.config)
+    N = specs.lon.N
+    for sub in SUBSYSTEMS:
+        mine = [t for t in tss if t.subsystem == sub]
+        for _ in range(60 * n):
+            if len(out[sub]) >= n:
+                break
+            ts = mine[int(rng.integers(len(mine)))]
+            x0, mref = sample_envelope(ts, specs.model, specs.config, N, rng)
+            sol = mpcs[sub].solve(x0, ts.mode, mref, _seq_index(mpcs[sub], sub, ts.mode))
+            if sol.feasible:
+                out[sub].append((sub, ts.mode, x0, mref))
+    return out
+
+
+def accurate_online(
+    mpc: HybridMPC, raws: list[RawQP], x0: np.ndarray, mode: Mode, mref: MPCReference, seq_index: int | None
+) -> tuple[bool, float]:
+    """HybridMPC.solve's selection (minimum full cost, |u0| tie-break) over exact QP optima."""
+    v = np.concatenate([x0, mref.y_ref.ravel(), mref.u_ref.ravel(), mref.x_term.ravel(), mref.p])
+    best: tuple[float, float] | None = None
+    cands = range(len(raws)) if seq_index is None else [seq_index]
+    for i in cands:
+        if mpc.sequences[i][0] is not mode:
+            continue
+        ok, cost, U = accurate_solve(raws[i], v)
+        if not ok:
+            continue
+        tol = 1e-9 * (1.0 + abs(cost))
+        if best is None or cost < best[0] - tol or (abs(cost - best[0]) <= tol and abs(U[0]) < abs(best[1])):
+            best = (cost, float(U[0]))
+    if best is None:
+        return False, math.nan
+    return True, float(np.clip(best[1], -mpc.spec.u_max, mpc.spec.u_max))
+
+
+def _stats(us: list[float]) -> dict[str, float]:
+    a = np.array(us) * 1e6
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "n": float(a.size)}
+
+
+def _tables(
+    model: VehicleModel, table_path: str | Path | None
+) -> tuple[Any, dict[str, dict[Mode, Table]], Path]:
+    specs = build_specs(model)
+    path = Path(table_path) if table_path else default_table_path(model.N)
+    return specs, load_tables(path, specs), path
+
+
+def bench_explicit(
+    n_states: int, seed: int, model: VehicleModel | None = None, table_path: str | Path | None = None
+) -> dict[str, Any]:
+    """Per-step times online / explicit sequential / explicit indexed, region counts, table size, ratios."""
+    model = VehicleModel() if model is None else model
+    specs, tables, path = _tables(model, table_path)
+    mpcs = {s: HybridMPC(getattr(specs, s)) for s in SUBSYSTEMS}
+    cases = envelope_cases(specs, mpcs, n_states, seed)
+    res: dict[str, Any] = {
+        "table": str(path),
+        "table_bytes": path.stat().st_size,
+        "regions": {f"{s}/{m.value}": t.n_regions for s in SUBSYSTEMS for m, t in tables[s].items()},
+        "n_states": n_states,
+        "seed": seed,
+        "online": {},
+        "explicit": {},
+    }
+    for solver in SOLVERS:
+        per: dict[str, Any] = {}
+        for sub in SUBSYSTEMS:
+            mpc = HybridMPC(getattr(specs, sub), solver)
+            times = []
+            for _, mode, x0, mref in cases[sub]:
+                t0 = time.perf_counter()
+                mpc.solve(x0, mode, mref, _seq_index(mpc, sub, mode))
+                times.append(time.perf_counter() - t0)
+            per[sub] = _stats(times)
+        per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
+        res["online"][solver] = per
+    for method in ("sequential", "indexed"):
+        per = {}
+        for sub in SUBSYSTEMS:
+            ex = ExplicitMPC(mpcs[sub], tables[sub], method)
+            for _, mode, x0, mref in cases[sub][:5]:
+                ex.law(x0, mode, mref, _seq_index(mpcs[sub], sub, mode))  # warm-up (index build)
+            times, hits = [], 0
+            cs = cases[sub] if method == "indexed" else cases[sub][: max(50, n_states // 10)]
+            for _, mode, x0, mref in cs:
+                t0 = time.perf_counter()
+                _, ok, _, _ = ex.law(x0, mode, mref, _seq_index(mpcs[sub], sub, mode))
+                times.append(time.perf_counter() - t0)
+                hits += int(ok)
+            per[sub] = {**_stats(times), "in_domain": float(hits)}
+        per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
+        res["explicit"][method] = per
+    ind = res["explicit"]["indexed"]["total_median_us"]
+    for solver in SOLVERS:
+        res[f"ratio_vs_{solver}"] = ind / res["online"][solver]["total_median_us"]
+    res["indexed_below_fastest_online"] = bool(
+        ind < min(res["online"][s]["total_median_us"] for s in SOLVERS)
+    )
+    return res
+
+
+def verify_explicit(
+    n_states: int, seed: int, model: VehicleModel | None = None, table_path: str | Path | None = None
+) -> dict[str, Any]:
+    """Agreement of the explicit input (indexed; sequential on a subset) with the online input."""
+    model = VehicleModel() if model is None else model
+    specs, tables, path = _tables(model, table_path)
+    mpcs = {s: HybridMPC(getattr(specs, s)) for s in SUBSYSTEMS}
+    layouts = {s: tables[s][next(iter(tables[s]))].layout for s in SUBSYSTEMS if tables[s]}
+    raws = {s: [raw_qp(q, layouts[s]) for q in mpcs[s]._qps] for s in layouts}
+    cases = envelope_cases(specs, mpcs, n_states, seed)
+    out: dict[str, Any] = {"table": str(path), "n_states": n_states, "seed": seed, "tolerance": 1e-6}
+    for sub in layouts:
+        ex = ExplicitMPC(mpcs[sub], tables[sub], "indexed")
+        exs = ExplicitMPC(mpcs[sub], tables[sub], "sequential")
+        du_exact, du_mpc, n_in, n_bad, n_bad_mpc, n_seq_diff = [], [], 0, 0, 0, 0
+        for j, (_, mode, x0, mref) in enumerate(cases[sub]):
+            si = _seq_index(mpcs[sub], sub, mode)
+            u, ok, _, _ = ex.law(x0, mode, mref, si)
+            if j < 500:
+                us, oks, _, _ = exs.law(x0, mode, mref, si)
+                n_seq_diff += int(oks != ok or (ok and abs(us - u) > 1e-12))
+            if not ok:
+                continue
+            n_in += 1
+            okx, ux = accurate_online(mpcs[sub], raws[sub], x0, mode, mref, si)
+            d = abs(u - ux) if okx else math.inf
+            du_exact.append(d)
+            n_bad += int(d > 1e-6)
+            dm = abs(u - mpcs[sub].solve(x0, mode, mref, si).u0)
+            du_mpc.append(dm)
+            n_bad_mpc += int(dm > 1e-6)
+        a = np.array(du_exact) if du_exact else np.array([math.nan])
+        b = np.array(du_mpc) if du_mpc else np.array([math.nan])
+        out[sub] = {
+            "states": len(cases[sub]),
+            "in_domain": n_in,
+            "exact_max_du": float(np.max(a)),
+            "exact_p99_du": float(np.percentile(a, 99)),
+            "exact_over_tol": n_bad,
+            "mpc_max_du": float(np.max(b)),
+            "mpc_median_du": float(np.median(b)),
+            "mpc_over_tol": n_bad_mpc,
+            "sequential_vs_indexed_differ": n_seq_diff,
+        }
+    return out

@@ -1,0 +1,917 @@
+"""Explicit hybrid MPC (paper Sec. III-E): mp-QP tables per subsystem and mode sequence, Algorithm 1.
+
+One *table* per subsystem (lon, lat, alt) and first mode (FF, PI) holds, for every admissible mode
+sequence of mpc.py (first mode = the table's), the partition of that sequence's parametric QP into
+critical regions Pi^r = {zeta : H^r zeta <= K^r} with the law u0 = F^r zeta + G^r (full U law kept) and
+the full cost J_r = theta' Q_r theta + f_r' theta + g_r (parameter-only terms included).
+
+Parameters. mpc.py's QP is affine in v = [x0; vec(mref)] (see parametric.py). The references mpc.py
+builds lie on a low-dimensional affine manifold v = v_c + T theta (found by sampling mpc.py's own
+reference functions over the envelope; theta are its coordinates). Each sequence's QP solution depends
+on theta only through a few named linear functionals zeta = Z v (state, tracking error, reference
+velocity, force, governed target offset; ``TableSpec.names``): the build checks that numerically (after
+removing from f the part along the equality constraints' normals, which only shifts the cost by a
+parameter-only term) and refuses otherwise. Regions and laws are in zeta; the cost's parameter-only part
+Y_s is per sequence in theta: Q_r = Z_theta' Q^zeta_r Z_theta + Y_s (stored factored).
+
+Lookup. ``table_traversal`` is Algorithm 1 as printed (every region in order, minimum cost, tie-break on
+u' R_p u, previous input and an out-of-domain flag when no region holds the state). ``Table.lookup`` gives
+the same answer through an axis-aligned k-d tree over the regions' bounding boxes (leaves list the
+candidate regions of every sequence) and a vectorised exact test of the leaf's candidates.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.base import ControlInput, ControlOutput, Reference
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.controller import HybridOnline
+from controllers.hybrid.mpc import (
+    DEFAULT_SOLVER,
+    HybridMPC,
+    HybridSpecs,
+    MPCConfig,
+    MPCReference,
+    MPCSolution,
+    SubsystemSpec,
+    _SequenceQP,
+    alt_reference,
+    force_reference,
+    lat_reference,
+    lon_reference,
+    theta_force_min,
+)
+from controllers.hybrid.mpqp import MPQP, CriticalRegion, solve_mpqp
+from controllers.hybrid.parametric import RawQP, RefLayout, raw_qp
+from controllers.model import VehicleModel
+
+SUBSYSTEMS = ("lon", "lat", "alt")
+TIE_TOL = 1e-9  # relative cost tie tolerance, the same as HybridMPC.solve
+INSIDE_TOL = 1e-8  # region membership tolerance on H^r zeta <= K^r (unit rows, zeta units)
+MANIFOLD_TOL = 1e-7  # max |v - v_c - T theta| (relative) for a reference to be on the table's manifold
+
+
+# --------------------------------------------------------------------------------------------------
+# operating envelope and named parameters
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """Parameter set of one table: named zeta, box lo <= zeta <= hi, extra rows Az zeta <= bz."""
+
+    subsystem: str
+    mode: Mode
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    Az: tuple[tuple[float, ...], ...] = ()
+    bz: tuple[float, ...] = ()
+
+    @property
+    def key(self) -> str:
+        """'lon/FF' etc."""
+        return f"{self.subsystem}/{self.mode.value}"
+
+
+def table_specs(model: VehicleModel, cfg: MPCConfig) -> list[TableSpec]:
+    """The operating envelope of the shipped missions (dock_wall, press_wall, hover), per table.
+
+    Position within [-1.6, 0] m of the wall (lon), tracking errors within 0.3 m (0.5 m in altitude),
+    velocities within 0.6 m/s (1 m/s vertical), tilt within 0.3 rad, rates within 3 rad/s, reference
+    velocities within 0.3 m/s (approach speed 0.25 m/s), forces over the admissible range. The
+    governed terminal target p obeys |p - (x + N Ts xdot)| <= governor (rows below), as mpc.py makes it.
+    """
+    hor = model.N * model.Ts
+    gv, ga = cfg.governor, cfg.governor_alt
+    mg = model.m * model.g
+    f_lo = -mg * (theta_force_min(model, cfg) - cfg.theta_margin)
+    f_hi = mg * (cfg.theta_contact_max - cfg.theta_margin)
+    out = []
+    # lon FF: zeta = [x, xdot, theta, thetadot, ref_x - x, vx, F, p - x]
+    rows_ff = ((0, -hor, 0, 0, 0, 0, 0, 1.0), (0, hor, 0, 0, 0, 0, 0, -1.0), (1.0, 0, 0, 0, 0, 0, 0, 1.0))
+    out.append(
+        TableSpec(
+            "lon",
+            Mode.FF,
+            ("x", "xdot", "theta", "thetadot", "e_ref", "vx", "F", "e_p"),
+            (-1.6, -0.6, -0.3, -3.0, -0.3, 0.0, f_lo, -0.3),
+            (0.0, 0.6, 0.3, 3.0, 0.3, 0.3, f_hi, 0.3),
+            rows_ff,
+            (gv, gv, -cfg.x_ff_margin),
+        )
+    )
+    # lon PI (x = xdot = 0 pinned): zeta = [theta, thetadot, ref_x, vx, F, p]
+    out.append(
+        TableSpec(
+            "lon",
+            Mode.PI,
+            ("theta", "thetadot", "ref_x", "vx", "F", "p"),
+            (-0.3, -3.0, -0.3, 0.0, f_lo, -gv),
+            (0.1, 3.0, 0.1, 0.3, f_hi, -cfg.x_ff_margin),
+        )
+    )
+    for m in (Mode.FF, Mode.PI):
+        out.append(
+            TableSpec(
+                "lat",
+                m,
+                ("e_y", "ydot", "phi", "phidot", "vy", "e_p"),
+                (-0.3, -0.6, -0.3, -3.0, -0.3, -0.3),
+                (0.3, 0.6, 0.3, 3.0, 0.3, 0.3),
+                ((0, -hor, 0, 0, 0, 1.0), (0, hor, 0, 0, 0, -1.0)),
+                (gv, gv),
+            )
+        )
+    for m in (Mode.FF, Mode.PI):
+        out.append(
+            TableSpec(
+                "alt",
+                m,
+                ("e_z", "zdot", "vz", "e_p"),
+                (-0.5, -1.0, -0.3, -0.4),
+                (0.5, 1.0, 0.3, 0.4),
+                ((0, -hor, 0, 1.0), (0, hor, 0, -1.0)),
+                (ga, ga),
+            )
+        )
+    return out
+
+
+def zeta_matrix(ts: TableSpec, layout: RefLayout) -> np.ndarray:
+    """Z with zeta = Z v, v = [x0; vec(mref)], for the names of ``ts``."""
+    n = layout.n
+    nv = n + layout.size
+
+    def e(i: int) -> np.ndarray:
+        r = np.zeros(nv)
+        r[i] = 1.0
+        return r
+
+    y00 = n + layout.index_y(0, 0, 0)
+    y01 = n + layout.index_y(0, 0, 1)
+    p0 = n + layout.index_p(0)
+    if ts.subsystem == "lon" and ts.mode is Mode.FF:
+        F = n + layout.index_y(1, 0, 4)
+        rows = [e(0), e(1), e(2), e(3), e(y00) - e(0), e(y01), e(F), e(p0) - e(0)]
+    elif ts.subsystem == "lon":
+        F = n + layout.index_y(1, 0, 4)
+        rows = [e(2), e(3), e(y00), e(y01), e(F), e(p0)]
+    elif ts.subsystem == "lat":
+        rows = [e(0) - e(y00), e(1), e(2), e(3), e(y01), e(p0) - e(0)]
+    else:
+        rows = [e(0) - e(y00), e(1), e(y01), e(p0) - e(0)]
+    return np.array(rows)
+
+
+def sample_envelope(
+    ts: TableSpec, model: VehicleModel, cfg: MPCConfig, N: int, rng: np.random.Generator
+) -> tuple[np.ndarray, MPCReference]:
+    """One random (x0, mref) of the table's envelope, the mref built by mpc.py's reference function."""
+    lo, hi = np.array(ts.lo), np.array(ts.hi)
+    u = rng.uniform(lo, hi)
+    if ts.subsystem == "lon":
+        if ts.mode is Mode.FF:
+            x0 = u[:4].copy()
+            ref = Reference(x=float(x0[0] + u[4]), y=0.0, z=0.0, vx=float(u[5]), force=_force(rng, u[6]))
+        else:
+            x0 = np.array([0.0, 0.0, u[0], u[1]])
+            ref = Reference(x=float(u[2]), y=0.0, z=0.0, vx=float(u[3]), force=_force(rng, u[4]))
+        return x0, lon_reference(model, cfg, ref, x0, N)
+    if ts.subsystem == "lat":
+        y = float(rng.uniform(-1.0, 1.0))
+        x0 = np.array([y, u[1], u[2], u[3]])
+        ref = Reference(x=0.0, y=y - float(u[0]), z=0.0, vy=float(u[4]))
+        return x0, lat_reference(model, cfg, ref, x0, N)
+    z = float(rng.uniform(-2.0, 0.0))
+    x0 = np.array([z, u[1]])
+    ref = Reference(x=0.0, y=0.0, z=z - float(u[0]), vz=float(u[2]))
+    return x0, alt_reference(model, cfg, ref, x0, N)
+
+
+def _force(rng: np.random.Generator, f: float) -> float | None:
+    # the mission's force (clipped by mpc.py to the admissible range) or none (mpc.py's default)
+    r = rng.random()
+    return None if r < 0.1 else (f * 3.0 if r < 0.15 else f)
+
+
+@dataclass(frozen=True)
+class Manifold:
+    """Affine hull v = v_c + T theta of the sampled raw parameters (T orthonormal columns)."""
+
+    v_c: np.ndarray
+    T: np.ndarray
+
+
+def reference_manifold(
+    ts: TableSpec, model: VehicleModel, cfg: MPCConfig, N: int, n_samples: int = 400, seed: int = 0
+) -> Manifold:
+    """Affine hull of [x0; vec(mref)] over ``n_samples`` envelope samples (rank at 1e-9 relative)."""
+    rng = np.random.default_rng(seed)
+    spec_n = 4 if ts.subsystem in ("lon", "lat") else 2
+    ny = {"lon": 5, "lat": 4, "alt": 2}[ts.subsystem]
+    layout = RefLayout(N, ny, spec_n)
+    V = []
+    for _ in range(n_samples):
+        x0, mref = sample_envelope(ts, model, cfg, N, rng)
+        V.append(np.concatenate([x0, layout.vec(mref)]))
+    Vm = np.array(V)
+    v_c = Vm.mean(axis=0)
+    _, s, Wt = np.linalg.svd(Vm - v_c, full_matrices=False)
+    r = int(np.sum(s > 1e-9 * s[0]))
+    return Manifold(v_c, Wt[:r].T.copy())
+
+
+# --------------------------------------------------------------------------------------------------
+# reduction of one sequence's QP to zeta
+
+
+@dataclass(frozen=True)
+class ReducedQP:
+    """The mp-QP in zeta plus the parameter-only cost in theta: J = J_qp(zeta) + theta'Y theta + y'theta + y0."""
+
+    mpqp: MPQP
+    Y: np.ndarray
+    y: np.ndarray
+    y0: float
+    residual: float
+
+
+def reduce_qp(raw: RawQP, man: Manifold, Zv: np.ndarray, ts: TableSpec) -> ReducedQP:
+    """Express ``raw`` on the manifold and in zeta; raises ValueError when zeta does not suffice."""
+    T, vc = man.T, man.v_c
+    Ft = raw.Fv @ T
+    ct = raw.Fv @ vc + raw.c
+    St = raw.Sv @ T
+    bt = raw.b + raw.Sv @ vc
+    Y = T.T @ raw.Yv @ T
+    y = T.T @ (2.0 * raw.Yv @ vc + raw.yv)
+    y0 = float(vc @ raw.Yv @ vc + raw.yv @ vc + raw.y0)
+    eq = np.asarray(raw.eq, dtype=bool)
+    if np.any(eq):
+        Aeq = raw.A[eq]
+        Wf = np.linalg.solve(Aeq @ Aeq.T, Aeq)  # w = Wf f: the part of f along the equality normals
+        Seq, beq = St[eq], bt[eq]
+        Qx = Ft.T @ Wf.T @ Seq
+        Y = Y + 0.5 * (Qx + Qx.T)
+        y = y + Ft.T @ Wf.T @ beq + Seq.T @ Wf @ ct
+        y0 = y0 + float(ct @ Wf.T @ beq)
+        P = np.eye(raw.H.shape[0]) - Aeq.T @ Wf
+        Ft, ct = P @ Ft, P @ ct
+    Zt = Zv @ T
+    zc = Zv @ vc
+    Zpinv = np.linalg.pinv(Zt)
+    if np.linalg.matrix_rank(Zt, tol=1e-9) < Zt.shape[0]:
+        raise ValueError(f"{ts.key}: named parameters are not independent on the reference manifold")
+    Gpt = raw.Gp @ T
+    hpt = raw.hp - raw.Gp @ vc
+    if raw.Gpe.shape[0] and np.max(np.abs(raw.Gpe @ T)) > 1e-9:
+        raise ValueError(f"{ts.key}: parameter-only equality rows: the feasible set has no interior")
+    X = np.vstack([Ft, St, Gpt])
+    L = X @ Zpinv
+    scale = max(1.0, float(np.max(np.abs(X))))
+    resid = float(np.max(np.abs(X - L @ Zt), initial=0.0)) / scale
+    if resid > 1e-8:
+        raise ValueError(f"{ts.key}: the QP depends on more than {ts.names} (residual {resid:.2e})")
+    nu = raw.H.shape[0]
+    LF, LS, LG = L[:nu], L[nu : nu + St.shape[0]], L[nu + St.shape[0] :]
+    Az = np.array(ts.Az, dtype=float).reshape(-1, len(ts.names))
+    bz = np.array(ts.bz, dtype=float)
+    Az = np.vstack([Az, LG])
+    bz = np.concatenate([bz, hpt + LG @ zc])
+    # rows that do not involve zeta (e.g. x <= 0 with x pinned at 0 in contact) hold or fail everywhere
+    zero = np.linalg.norm(Az, axis=1) < 1e-12
+    if np.any(bz[zero] < -1e-9):
+        raise ValueError(f"{ts.key}: a parameter-only constraint fails on the whole envelope")
+    Az, bz = Az[~zero], bz[~zero]
+    p = MPQP(
+        raw.H,
+        LF,
+        ct - LF @ zc,
+        raw.A,
+        bt - LS @ zc,
+        LS,
+        eq,
+        np.array(ts.lo, float),
+        np.array(ts.hi, float),
+        Az,
+        bz,
+    )
+    return ReducedQP(p, Y, y, y0, resid)
+
+
+# --------------------------------------------------------------------------------------------------
+# tables
+
+
+@dataclass
+class Partition:
+    """Regions of one mode sequence (index into mpc.mode_sequences) with its parameter-only cost."""
+
+    seq_index: int
+    seq: tuple[Mode, ...]
+    regions: list[CriticalRegion]
+    Y: np.ndarray
+    y: np.ndarray
+    y0: float
+    stats: dict[str, float] = field(default_factory=dict)
+    boxes: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
+@dataclass
+class Table:
+    """All partitions of one (subsystem, first mode), flattened for lookup.
+
+    Region r: rows Hc[ptr[r]:ptr[r+1]] zeta <= Kc[...]; u0 = F0[r] zeta + G0[r]; full U = FU[r] zeta + GU[r];
+    J_r = zeta'Qz[r] zeta + fz[r]'zeta + gz[r] + theta'Y[s]theta + y[s]'theta + y0[s], s = part[r].
+    """
+
+    spec: TableSpec
+    layout: RefLayout
+    Zv: np.ndarray
+    v_c: np.ndarray
+    T: np.ndarray
+    seq_index: np.ndarray  # per partition: index into mode_sequences
+    Y: np.ndarray
+    y: np.ndarray
+    y0: np.ndarray
+    part: np.ndarray  # per region: partition number
+    ptr: np.ndarray
+    Hc: np.ndarray
+    Kc: np.ndarray
+    FU: np.ndarray
+    GU: np.ndarray
+    Qz: np.ndarray
+    fz: np.ndarray
+    gz: np.ndarray
+    bbox_lo: np.ndarray
+    bbox_hi: np.ndarray
+    u_max: float
+    R_p: float
+    complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
+    _index: _KDIndex | None = None
+    last_hits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def n_regions(self) -> int:
+        """Number of regions over all partitions."""
+        return int(self.part.size)
+
+    def parameters(self, x0: np.ndarray, mref: MPCReference) -> tuple[np.ndarray, np.ndarray] | None:
+        """(zeta, theta) of a state and reference, or None when the reference is off the manifold."""
+        v = np.concatenate([x0, mref.y_ref.ravel(), mref.u_ref.ravel(), mref.x_term.ravel(), mref.p])
+        d = v - self.v_c
+        th = self.T.T @ d
+        if np.max(np.abs(d - self.T @ th)) > MANIFOLD_TOL * (1.0 + float(np.max(np.abs(v)))):
+            return None
+        return self.Zv @ v, th
+
+    def seq_costs(self, theta: np.ndarray) -> np.ndarray:
+        """Parameter-only cost theta'Y_s theta + y_s'theta + y0_s per partition."""
+        return np.einsum("i,sij,j->s", theta, self.Y, theta) + self.y @ theta + self.y0
+
+    def region_cost(self, r: int, zeta: np.ndarray, seq_cost: float) -> float:
+        """J_r = theta'Q_r theta + f_r'theta + g_r (factored: zeta part + the partition's theta part)."""
+        return float(zeta @ self.Qz[r] @ zeta + self.fz[r] @ zeta + self.gz[r] + seq_cost)
+
+    # --- lookups ---------------------------------------------------------------------------------------
+    def index(self) -> _KDIndex:
+        """The k-d index (built on first use)."""
+        if self._index is None:
+            self._index = _KDIndex(self)
+        return self._index
+
+    def lookup(
+        self, zeta: np.ndarray, theta: np.ndarray, u_prev: float, part_mask: np.ndarray | None = None
+    ) -> tuple[float, bool, int]:
+        """Indexed Algorithm 1: (u0, in_domain, region) — same result as ``table_traversal``."""
+        cand = self.index().candidates(zeta)
+        if part_mask is not None:
+            cand = cand[part_mask[self.part[cand]]]
+        if cand.size == 0:
+            self.last_hits = cand
+            return u_prev, False, -1
+        ix = self.index()
+        rows = ix.row_sel(cand)
+        viol = self.Hc[rows] @ zeta - self.Kc[rows]
+        vmax = np.maximum.reduceat(viol, ix.offsets(cand))
+        hit = cand[vmax <= INSIDE_TOL]
+        self.last_hits = hit
+        if hit.size == 0:
+            return u_prev, False, -1
+        if hit.size == 1 and part_mask is not None:
+            r = int(hit[0])
+            return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
+        sc = self.seq_costs(theta)
+        us = self.FU[hit, 0] @ zeta + self.GU[hit, 0]
+        Js = (
+            np.einsum("i,rij,j->r", zeta, self.Qz[hit], zeta)
+            + self.fz[hit] @ zeta
+            + self.gz[hit]
+            + sc[self.part[hit]]
+        )
+        return _select(hit, us, Js, u_prev, self.u_max, self.R_p)
+
+
+def _clip(u: float, u_max: float) -> float:
+    return float(min(max(u, -u_max), u_max))
+
+
+def _select(
+    ids: np.ndarray, us: np.ndarray, Js: np.ndarray, u_prev: float, u_max: float, R_p: float
+) -> tuple[float, bool, int]:
+    """The comparison loop of Algorithm 1 over candidate regions in table order."""
+    J_min = math.inf
+    u_opt = u_prev
+    best = -1
+    order = np.argsort(ids, kind="stable")
+    for j in order:
+        J_r, u_r = float(Js[j]), float(us[j])
+        tie = TIE_TOL * (1.0 + abs(J_r))
+        if J_r < J_min - tie:  # noqa: SIM114 - Algorithm 1's two branches, as printed
+            J_min, u_opt, best = J_r, u_r, int(ids[j])
+        elif abs(J_r - J_min) <= tie and u_r * R_p * u_r <= u_opt * R_p * u_opt:
+            J_min, u_opt, best = J_r, u_r, int(ids[j])
+    if best < 0:
+        return u_prev, False, -1
+    return _clip(u_opt, u_max), True, best
+
+
+def table_traversal(
+    table: Table, zeta: np.ndarray, theta: np.ndarray, u_prev: float, part_mask: np.ndarray | None = None
+) -> tuple[float, bool, int]:
+    """Algorithm 1 (extended sequential table traversal) as printed: every region in order.
+
+    Returns (u0*, in_domain, region); in_domain False means no region contains the state and u0* is
+    u_prev. Equality of costs is tested with the relative tolerance TIE_TOL (the online solver's).
+    """
+    J_min = math.inf
+    u_opt = u_prev
+    found = -1
+    sc = table.seq_costs(theta)
+    hits = []
+    for r in range(table.n_regions):
+        if part_mask is not None and not part_mask[table.part[r]]:
+            continue
+        a, b = table.ptr[r], table.ptr[r + 1]
+        if np.all(table.Hc[a:b] @ zeta <= table.Kc[a:b] + INSIDE_TOL):
+            hits.append(r)
+            J_r = table.region_cost(r, zeta, float(sc[table.part[r]]))  # region cost
+            u_r = float(table.FU[r, 0] @ zeta + table.GU[r, 0])  # region control input
+            tie = TIE_TOL * (1.0 + abs(J_r))
+            if J_r < J_min - tie:  # noqa: SIM114 - Algorithm 1's two branches, as printed
+                J_min, u_opt, found = J_r, u_r, r
+            elif abs(J_r - J_min) <= tie and u_r * table.R_p * u_r <= u_opt * table.R_p * u_opt:
+                J_min, u_opt, found = J_r, u_r, r
+    table.last_hits = np.array(hits, dtype=np.int64)
+    if found < 0:
+        return u_prev, False, -1
+    return _clip(u_opt, table.u_max), True, found
+
+
+class _KDIndex:
+    """Axis-aligned k-d tree over the regions' bounding boxes; leaves list candidate regions."""
+
+    def __init__(self, table: Table, leaf_size: int = 12, max_depth: int = 40) -> None:
+        lo, hi = table.bbox_lo, table.bbox_hi
+        d = lo.shape[1]
+        self.dim: list[int] = []
+        self.thr: list[float] = []
+        self.left: list[int] = []
+        self.right: list[int] = []
+        self.leaf: list[int] = []  # node -> leaf number or -1
+        self.leaves: list[np.ndarray] = []
+        self._ptr = table.ptr
+        box_lo = np.array(table.spec.lo, float)
+        box_hi = np.array(table.spec.hi, float)
+        scale = np.maximum(box_hi - box_lo, 1e-12)
+
+        def build(ids: np.ndarray, clo: np.ndarray, chi: np.ndarray, depth: int) -> int:
+            node = len(self.dim)
+            self.dim.append(-1)
+            self.thr.append(0.0)
+            self.left.append(-1)
+            self.right.append(-1)
+            self.leaf.append(-1)
+            best: tuple[float, int, float, np.ndarray, np.ndarray] | None = None
+            if ids.size > leaf_size and depth < max_depth:
+                for k in np.argsort(-(chi - clo) / scale)[: min(d, 4)]:
+                    c = 0.5 * (np.clip(lo[ids, k], clo[k], chi[k]) + np.clip(hi[ids, k], clo[k], chi[k]))
+                    t = float(np.median(c))
+                    if not (clo[k] < t < chi[k]):
+                        continue
+                    li = ids[lo[ids, k] <= t]
+                    ri = ids[hi[ids, k] >= t]
+                    worst = max(li.size, ri.size)
+                    if worst < 0.9 * ids.size and (best is None or worst < best[0]):
+                        best = (worst, int(k), t, li, ri)
+            if best is None:
+                self.leaf[node] = len(self.leaves)
+                self.leaves.append(np.sort(ids))
+                return node
+            _, k, t, li, ri = best
+            self.dim[node] = k
+            self.thr[node] = t
+            chi_l = chi.copy()
+            chi_l[k] = t
+            clo_r = clo.copy()
+            clo_r[k] = t
+            self.left[node] = build(li, clo, chi_l, depth + 1)
+            self.right[node] = build(ri, clo_r, chi, depth + 1)
+            return node
+
+        build(np.arange(table.n_regions), box_lo.copy(), box_hi.copy(), 0)
+        # per leaf: concatenated row indices and reduceat offsets
+        self._rows: list[np.ndarray] = []
+        self._offs: list[np.ndarray] = []
+        ptr = table.ptr
+        for ids in self.leaves:
+            cnt = ptr[ids + 1] - ptr[ids]
+            self._rows.append(
+                np.concatenate([np.arange(ptr[i], ptr[i + 1]) for i in ids]) if ids.size else np.zeros(0, int)
+            )
+            self._offs.append(
+                np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.intp)
+                if ids.size
+                else np.zeros(0, np.intp)
+            )
+        self._last: int = -1
+
+    def candidates(self, zeta: np.ndarray) -> np.ndarray:
+        """Candidate regions for zeta (those whose bounding box may contain it)."""
+        z = zeta.tolist()
+        node = 0
+        dim, thr, left, right, leaf = self.dim, self.thr, self.left, self.right, self.leaf
+        while leaf[node] < 0:
+            node = left[node] if z[dim[node]] <= thr[node] else right[node]
+        self._last = leaf[node]
+        return self.leaves[self._last]
+
+    def row_sel(self, cand: np.ndarray) -> np.ndarray:
+        """Row indices of ``cand`` (fast path when cand is the last leaf)."""
+        if self._last >= 0 and cand is self.leaves[self._last]:
+            return self._rows[self._last]
+        return np.concatenate([np.arange(self._ptr[i], self._ptr[i + 1]) for i in cand])
+
+    def offsets(self, cand: np.ndarray) -> np.ndarray:
+        """reduceat offsets of ``cand``'s rows."""
+        if self._last >= 0 and cand is self.leaves[self._last]:
+            return self._offs[self._last]
+        cnt = self._ptr[cand + 1] - self._ptr[cand]
+        return np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.intp)
+
+
+# --------------------------------------------------------------------------------------------------
+# building
+
+
+def bounding_box(reg: CriticalRegion) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounding box of H^r z <= K^r (2 d LPs)."""
+    from controllers.hybrid.mpqp import _lp_daqp
+
+    d = reg.H.shape[1]
+    lo, hi = np.empty(d), np.empty(d)
+    for k in range(d):
+        c = np.zeros(d)
+        c[k] = 1.0
+        ok1, x1 = _lp_daqp(c, reg.H, reg.K)
+        ok2, x2 = _lp_daqp(-c, reg.H, reg.K)
+        lo[k] = x1[k] - 1e-7 if ok1 else -np.inf
+        hi[k] = x2[k] + 1e-7 if ok2 else np.inf
+    return lo, hi
+
+
+def table_key_layout(spec: SubsystemSpec) -> RefLayout:
+    """Reference layout of a subsystem spec."""
+    return RefLayout(spec.N, spec.pwa.ny, spec.pwa.n)
+
+
+def accurate_solve(raw: RawQP, v: np.ndarray) -> tuple[bool, float, np.ndarray]:
+    """mpc.py's sequence QP at raw parameter v, rows normalised, daqp primal tolerance 1e-10.
+
+    mpc.py's own solve passes rows of norm down to ~1e-2 with daqp's absolute primal tolerance 1e-6, so
+    its optimum can be off by ~1e-4 in normalised constraint terms (~1e-3 rad in u0); this is the exact
+    optimum the tables reproduce. Returns (feasible, full cost, U).
+    """
+    import daqp
+
+    if raw.Gp.shape[0] and np.any(raw.Gp @ v > raw.hp + 1e-7):
+        return False, math.inf, np.zeros(raw.H.shape[0])
+    an = np.linalg.norm(raw.A, axis=1)
+    A = raw.A / an[:, None]
+    ub = (raw.b + raw.Sv @ v) / an
+    lb = np.where(raw.eq, ub, -1e30)
+    sense = np.where(raw.eq, 5, 0).astype(np.intc)
+    f = raw.Fv @ v + raw.c
+    U, _, flag, _ = daqp.solve(raw.H, f, A, ub, lb, sense, primal_tol=1e-10)
+    if flag != 1:
+        return False, math.inf, np.zeros(raw.H.shape[0])
+    U = np.asarray(U, dtype=float)
+    return True, float(0.5 * U @ raw.H @ U + f @ U + v @ raw.Yv @ v + raw.yv @ v + raw.y0), U
+
+
+def validate_partition(
+    qp: _SequenceQP,
+    raw: RawQP,
+    layout: RefLayout,
+    man: Manifold,
+    Zv: np.ndarray,
+    red: ReducedQP,
+    regions: list[CriticalRegion],
+) -> tuple[list[CriticalRegion], dict[str, float]]:
+    """Check every region's law and full cost at its Chebyshev centre against a fresh solve of mpc.py's QP.
+
+    The centre's zeta is lifted to the manifold (least-norm theta), turned into (x0, mref) and solved
+    (``accurate_solve`` on mpc.py's matrices). Disagreeing regions (|du0| > 1e-6 or relative cost error
+    > 1e-6) are dropped. ``max_du_mpc`` is the largest |du0| against mpc.py's own (daqp default) solve.
+    """
+    Zt = Zv @ man.T
+    zc = Zv @ man.v_c
+    Zp = np.linalg.pinv(Zt)
+    kept = []
+    worst_u = 0.0
+    worst_j = 0.0
+    dropped = 0
+    worst_mpc = 0.0
+    n = layout.n
+    for reg in regions:
+        th = Zp @ (reg.centre - zc)
+        v = man.v_c + man.T @ th
+        x0, mref = v[:n], layout.unvec(v[n:])
+        ok, cost, U = accurate_solve(raw, v)
+        ok2, _, U2 = qp.solve(x0, mref)
+        if ok and ok2:
+            worst_mpc = max(worst_mpc, abs(float(U2[0]) - float(reg.Fu[0] @ reg.centre + reg.Gu[0])))
+        u_tab = float(reg.Fu[0] @ reg.centre + reg.Gu[0])
+        J_tab = float(
+            reg.centre @ reg.Q @ reg.centre
+            + reg.f @ reg.centre
+            + reg.g
+            + th @ red.Y @ th
+            + red.y @ th
+            + red.y0
+        )
+        du = abs(u_tab - float(U[0])) if ok else math.inf
+        dj = abs(J_tab - cost) / (1.0 + abs(cost)) if ok else math.inf
+        if du <= 1e-6 and dj <= 1e-6:
+            kept.append(reg)
+            worst_u = max(worst_u, du)
+            worst_j = max(worst_j, dj)
+        else:
+            dropped += 1
+    return kept, {
+        "validated": float(len(regions)),
+        "dropped": float(dropped),
+        "max_du": worst_u,
+        "max_dJ": worst_j,
+        "max_du_mpc": worst_mpc,
+    }
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """mp-QP exploration settings (see solve_mpqp)."""
+
+    n_check: int = 2000
+    max_rounds: int = 10
+    max_regions: int = 60_000
+    max_seconds: float = 600.0
+    seed: int = 0
+
+
+def build_partition(
+    specs: HybridSpecs,
+    ts: TableSpec,
+    man: Manifold,
+    seq_index: int,
+    seq: tuple[Mode, ...],
+    opts: BuildOptions,
+) -> Partition:
+    """mp-QP of one mode sequence over the table's envelope, validated against mpc.py."""
+    spec: SubsystemSpec = getattr(specs, ts.subsystem)
+    layout = table_key_layout(spec)
+    qp = _SequenceQP(spec, seq, DEFAULT_SOLVER)
+    raw = raw_qp(qp, layout)
+    Zv = zeta_matrix(ts, layout)
+    red = reduce_qp(raw, man, Zv, ts)
+    sol = solve_mpqp(
+        red.mpqp,
+        seed=opts.seed + seq_index,
+        n_check=opts.n_check,
+        max_rounds=opts.max_rounds,
+        max_regions=opts.max_regions,
+        max_seconds=opts.max_seconds,
+    )
+    kept, vstats = validate_partition(qp, raw, layout, man, Zv, red, sol.regions)
+    t0 = time.perf_counter()
+    boxes = [bounding_box(r) for r in kept]
+    stats = {
+        **sol.stats,
+        **vstats,
+        "reduction_residual": red.residual,
+        "bbox_seconds": time.perf_counter() - t0,
+    }
+    return Partition(seq_index, seq, kept, red.Y, red.y, red.y0, stats, boxes)
+
+
+def assemble_table(ts: TableSpec, spec: SubsystemSpec, man: Manifold, parts: Sequence[Partition]) -> Table:
+    """Flatten partitions into a :class:`Table` (bounding boxes computed here)."""
+    layout = table_key_layout(spec)
+    Zv = zeta_matrix(ts, layout)
+    d = len(ts.names)
+    N = spec.N
+    part, ptr, Hs, Ks, FU, GU, Qz, fz, gz, blo, bhi = [], [0], [], [], [], [], [], [], [], [], []
+    for pi, p in enumerate(parts):
+        boxes = p.boxes if len(p.boxes) == len(p.regions) else [bounding_box(r) for r in p.regions]
+        for reg, (lo, hi) in zip(p.regions, boxes, strict=True):
+            part.append(pi)
+            Hs.append(reg.H)
+            Ks.append(reg.K)
+            ptr.append(ptr[-1] + reg.H.shape[0])
+            FU.append(reg.Fu)
+            GU.append(reg.Gu)
+            Qz.append(reg.Q)
+            fz.append(reg.f)
+            gz.append(reg.g)
+            blo.append(lo)
+            bhi.append(hi)
+    dth = man.T.shape[1]
+    return Table(
+        spec=ts,
+        layout=layout,
+        Zv=Zv,
+        v_c=man.v_c,
+        T=man.T,
+        seq_index=np.array([p.seq_index for p in parts], dtype=np.int64),
+        Y=np.array([p.Y for p in parts]).reshape(len(parts), dth, dth),
+        y=np.array([p.y for p in parts]).reshape(len(parts), dth),
+        y0=np.array([p.y0 for p in parts], dtype=float),
+        part=np.array(part, dtype=np.int64),
+        ptr=np.array(ptr, dtype=np.int64),
+        Hc=np.vstack(Hs) if Hs else np.zeros((0, d)),
+        Kc=np.concatenate(Ks) if Ks else np.zeros(0),
+        FU=np.array(FU).reshape(-1, N, d),
+        GU=np.array(GU).reshape(-1, N),
+        Qz=np.array(Qz).reshape(-1, d, d),
+        fz=np.array(fz).reshape(-1, d),
+        gz=np.array(gz, dtype=float),
+        bbox_lo=np.array(blo).reshape(-1, d),
+        bbox_hi=np.array(bhi).reshape(-1, d),
+        u_max=spec.u_max,
+        R_p=float(spec.modes[ts.mode].R),
+        complete=np.array([p.stats.get("complete", 1.0) > 0.5 for p in parts], dtype=bool),
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# the explicit MPC of one subsystem and the controller
+
+
+class ExplicitMPC:
+    """Drop-in for :class:`HybridMPC` answering from the tables; the online solve as fallback.
+
+    ``solve`` has HybridMPC's signature. Counters: ``n_out_of_domain`` (no region held the state, or its
+    reference was off the table's manifold; the online MPC answered), ``last_in_domain``.
+    ``method`` 'indexed' (k-d index) or 'sequential' (Algorithm 1 loop).
+    """
+
+    def __init__(self, online: HybridMPC, tables: dict[Mode, Table], method: str = "indexed") -> None:
+        if method not in ("indexed", "sequential"):
+            raise ValueError(f"unknown lookup method {method!r}")
+        self.online = online
+        self.spec = online.spec
+        self.sequences = online.sequences
+        self.tables = tables
+        self.method = method
+        self.u_prev = 0.0
+        self.n_out_of_domain = 0
+        self.last_in_domain = True
+        self.last_region = -1
+        self._masks: dict[tuple[Mode, int], np.ndarray] = {}
+        for m, t in tables.items():
+            for j, si in enumerate(t.seq_index):
+                mask = np.zeros(t.seq_index.size, dtype=bool)
+                mask[j] = True
+                self._masks[(m, int(si))] = mask
+
+    def law(
+        self, x0: np.ndarray, mode: Mode, ref: MPCReference, sequence_index: int | None = None
+    ) -> tuple[float, bool, int, int]:
+        """(u0, in_domain, sequence index, region) from the table of ``mode`` (u_prev when out of domain)."""
+        t = self.tables.get(mode)
+        if t is None:
+            return self.u_prev, False, -1, -1
+        par = t.parameters(x0, ref)
+        if par is None:
+            return self.u_prev, False, -1, -1
+        zeta, theta = par
+        mask = None
+        if sequence_index is not None:
+            mask = self._masks.get((mode, sequence_index))
+            if mask is None:
+                return self.u_prev, False, -1, -1
+        if self.method == "indexed":
+            u, ok, r = t.lookup(zeta, theta, self.u_prev, mask)
+        else:
+            u, ok, r = table_traversal(t, zeta, theta, self.u_prev, mask)
+        if ok and t.complete is not None and not np.all(t.complete):
+            # a truncated partition without a region here may still hold the optimum: not in domain
+            open_parts = np.flatnonzero(~t.complete.astype(bool))
+            if mask is not None:
+                open_parts = open_parts[mask[open_parts]]
+            if open_parts.size and not np.all(np.isin(open_parts, t.part[t.last_hits])):
+                return self.u_prev, False, -1, -1
+        si = int(t.seq_index[t.part[r]]) if ok else -1
+        return u, ok, si, r
+
+    def solve(
+        self, x0: np.ndarray, mode: Mode | str, ref: MPCReference, sequence_index: int | None = None
+    ) -> MPCSolution:
+        """As HybridMPC.solve; the table's answer when a region holds the state, else the online solve."""
+        t0 = time.perf_counter()
+        mode = Mode(mode)
+        x0 = np.asarray(x0, dtype=float)
+        finite = bool(np.all(np.isfinite(x0)))
+        u, ok, si, r = self.law(x0, mode, ref, sequence_index) if finite else (self.u_prev, False, -1, -1)
+        self.last_in_domain = ok
+        self.last_region = r
+        if not ok:
+            self.n_out_of_domain += 1
+            sol = self.online.solve(x0, mode, ref, sequence_index)
+            if sol.feasible:
+                self.u_prev = sol.u0
+            return sol
+        self.u_prev = u
+        t = self.tables[mode]
+        zeta = t.Zv @ np.concatenate([x0, t.layout.vec(ref)])
+        U = t.FU[r] @ zeta + t.GU[r]
+        qp = self.online._qps[si]
+        theta = t.T.T @ (np.concatenate([x0, t.layout.vec(ref)]) - t.v_c)
+        cost = t.region_cost(r, zeta, float(t.seq_costs(theta)[t.part[r]]))
+        return MPCSolution(
+            u0=u,
+            feasible=True,
+            cost=cost,
+            sequence_index=si,
+            sequence=qp.seq,
+            U=U,
+            X=qp.predict(x0, U),
+            solve_time=time.perf_counter() - t0,
+            n_qp=0,
+        )
+
+
+class HybridExplicit(HybridOnline):
+    """Explicit hybrid MPC controller (name "hybrid-explicit"): the shipped tables, online fallback.
+
+    Loads ``controllers/data/hybrid_explicit_N<N>.npz`` (or ``table_path``); refuses (TableError, one line
+    naming the file and the mismatch) a table whose problem description or checksum does not match.
+    Reports ``out_of_domain`` (1 when a subsystem fell back to the online solve this tick) and counters.
+    """
+
+    name = "hybrid-explicit"
+
+    def __init__(
+        self,
+        model: VehicleModel | None = None,
+        config: MPCConfig | None = None,
+        table_path: str | None = None,
+        method: str = "indexed",
+    ) -> None:
+        super().__init__(model, DEFAULT_SOLVER, config)
+        from controllers.hybrid.tables import default_table_path, load_tables
+
+        path = default_table_path(self.model.N) if table_path is None else table_path
+        tables = load_tables(path, self.specs)
+        self.table_path = str(path)
+        self.online = {"lon": self.lon, "lat": self.lat, "alt": self.alt}
+        self.explicit = {s: ExplicitMPC(self.online[s], tables[s], method) for s in SUBSYSTEMS}
+        self.lon, self.lat, self.alt = self.explicit["lon"], self.explicit["lat"], self.explicit["alt"]  # type: ignore[assignment]
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        """HybridOnline's step with the table lookups; adds out-of-domain flags to the internals."""
+        out = super().step(inp)
+        flags = {s: not e.last_in_domain for s, e in self.explicit.items()}
+        out.internals["out_of_domain"] = 1.0 if any(flags.values()) else 0.0
+        for s, f in flags.items():
+            out.internals[f"out_of_domain_{s}"] = 1.0 if f else 0.0
+            out.internals[f"n_out_of_domain_{s}"] = float(self.explicit[s].n_out_of_domain)
+        out.internals["region_lon"] = float(self.explicit["lon"].last_region)
+        return out
+
+
+SampleFn = Callable[[np.random.Generator], tuple[np.ndarray, MPCReference]]
+__all__ = [
+    "ExplicitMPC",
+    "HybridExplicit",
+    "Table",
+    "TableSpec",
+    "table_specs",
+    "table_traversal",
+    "force_reference",
+]

@@ -1,0 +1,340 @@
+"""Explicit-law table files: build (both cores), save, load with problem-description and checksum checks.
+
+A table set is two files under ``controllers/data/``: ``hybrid_explicit_N<N>.npz`` (compressed arrays,
+``<sub>_<mode>/<field>``) and ``hybrid_explicit_N<N>.json`` (the header: format version, model
+parameters, MPC config, horizon, envelope boxes, sequences, parameter names, build command and
+statistics, the sha256 of the .npz and a fingerprint of the problem). The fingerprint hashes mpc.py's
+QP data of every sequence (float32-rounded) and its reference functions at seeded envelope points, so
+a re-tune of mpc.py, controller parameters or the model makes the shipped table refuse to load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import multiprocessing as mp
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.explicit import (
+    SUBSYSTEMS,
+    BuildOptions,
+    Manifold,
+    Partition,
+    Table,
+    TableSpec,
+    assemble_table,
+    build_partition,
+    reference_manifold,
+    sample_envelope,
+    table_key_layout,
+    table_specs,
+)
+from controllers.hybrid.mpc import HybridSpecs, MPCConfig, _SequenceQP, build_specs, mode_sequences
+from controllers.hybrid.parametric import raw_qp
+from controllers.model import VehicleModel
+
+log = logging.getLogger("hil-controller.build")
+FORMAT_VERSION = 1
+DATA_DIR = Path(__file__).resolve().parents[1] / "data"
+_FIELDS = (
+    "Zv",
+    "v_c",
+    "T",
+    "seq_index",
+    "Y",
+    "y",
+    "y0",
+    "part",
+    "ptr",
+    "Hc",
+    "Kc",
+    "FU",
+    "GU",
+    "Qz",
+    "fz",
+    "gz",
+    "bbox_lo",
+    "bbox_hi",
+    "complete",
+)
+
+
+class TableError(ValueError):
+    """A table file that cannot be used (missing, corrupt, or built for another problem)."""
+
+
+def default_table_path(N: int) -> Path:
+    """controllers/data/hybrid_explicit_N<N>.npz."""
+    return DATA_DIR / f"hybrid_explicit_N{N}.npz"
+
+
+def header_path(path: str | Path) -> Path:
+    """The JSON header next to a table file."""
+    return Path(path).with_suffix(".json")
+
+
+def problem_fingerprint(specs: HybridSpecs, N: int) -> str:
+    """sha256 of mpc.py's per-sequence QP data, its reference functions at seeded points, and the envelope."""
+    h = hashlib.sha256()
+    seqs = mode_sequences(N)
+    for sub in SUBSYSTEMS:
+        spec = getattr(specs, sub)
+        layout = table_key_layout(spec)
+        for s in seqs:
+            raw = raw_qp(_SequenceQP(spec, s, "daqp"), layout)
+            for a in (
+                raw.H,
+                raw.Fv,
+                raw.c,
+                raw.Yv,
+                raw.yv,
+                np.array([raw.y0]),
+                raw.A,
+                raw.b,
+                raw.Sv,
+                raw.Gp,
+                raw.hp,
+            ):
+                h.update(np.ascontiguousarray(a, dtype=np.float64).astype(np.float32).tobytes())
+            h.update(np.asarray(raw.eq, dtype=np.uint8).tobytes())
+    for ts in table_specs(specs.model, specs.config):
+        h.update(json.dumps(_spec_json(ts), sort_keys=True).encode())
+        rng = np.random.default_rng(12345)
+        layout = table_key_layout(getattr(specs, ts.subsystem))
+        for _ in range(8):
+            x0, mref = sample_envelope(ts, specs.model, specs.config, N, rng)
+            h.update(np.concatenate([x0, layout.vec(mref)]).astype(np.float32).tobytes())
+    return h.hexdigest()
+
+
+def _spec_json(ts: TableSpec) -> dict[str, Any]:
+    return {
+        "subsystem": ts.subsystem,
+        "mode": ts.mode.value,
+        "names": list(ts.names),
+        "lo": list(ts.lo),
+        "hi": list(ts.hi),
+        "Az": [list(r) for r in ts.Az],
+        "bz": list(ts.bz),
+    }
+
+
+def _problem(model: VehicleModel, cfg: MPCConfig, N: int) -> dict[str, Any]:
+    return {"model": asdict(model), "config": asdict(cfg), "N": N}
+
+
+# --------------------------------------------------------------------------------------------------
+# build
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(model: VehicleModel, cfg: MPCConfig, N: int) -> None:
+    _WORKER["specs"] = build_specs(model, cfg, N)
+
+
+def _work(task: tuple[TableSpec, Manifold, int, tuple[Mode, ...], BuildOptions]) -> tuple[str, Partition]:
+    ts, man, i, seq, opts = task
+    return ts.key, build_partition(_WORKER["specs"], ts, man, i, seq, opts)
+
+
+def build_tables(
+    out: str | Path,
+    model: VehicleModel | None = None,
+    cfg: MPCConfig | None = None,
+    N: int | None = None,
+    opts: BuildOptions | None = None,
+    workers: int = 2,
+    command: str = "",
+    subsystems: tuple[str, ...] = SUBSYSTEMS,
+) -> dict[str, Any]:
+    """Build every table (one process per core over the mode sequences) and write ``out`` + header."""
+    model = VehicleModel() if model is None else model
+    cfg = MPCConfig() if cfg is None else cfg
+    N = model.N if N is None else N
+    opts = BuildOptions() if opts is None else opts
+    t0 = time.perf_counter()
+    specs = build_specs(model, cfg, N)
+    seqs = mode_sequences(N)
+    tss = [ts for ts in table_specs(model, cfg) if ts.subsystem in subsystems]
+    mans = {ts.key: reference_manifold(ts, model, cfg, N) for ts in tss}
+    tasks = [(ts, mans[ts.key], i, s, opts) for ts in tss for i, s in enumerate(seqs) if s[0] is ts.mode]
+    tasks.sort(key=lambda t: -len([m for m in t[3] if m is Mode.FF]))  # big FF-heavy sequences first
+    parts: dict[str, list[Partition]] = {ts.key: [] for ts in tss}
+    if workers > 1:
+        with mp.get_context("fork").Pool(workers, _init_worker, (model, cfg, N)) as pool:
+            for key, part in pool.imap_unordered(_work, tasks):
+                parts[key].append(part)
+                _log_part(key, part, t0)
+    else:
+        _init_worker(model, cfg, N)
+        for t in tasks:
+            key, part = _work(t)
+            parts[key].append(part)
+            _log_part(key, part, t0)
+    tables = {}
+    for ts in tss:
+        ps = sorted(parts[ts.key], key=lambda p: p.seq_index)
+        tables[ts.key] = (ts, assemble_table(ts, getattr(specs, ts.subsystem), mans[ts.key], ps), ps)
+    seconds = time.perf_counter() - t0
+    arrays: dict[str, np.ndarray] = {}
+    for key, (_, tab, _) in tables.items():
+        for f in _FIELDS:
+            arrays[f"{key.replace('/', '_')}/{f}"] = np.asarray(getattr(tab, f))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+    data = buf.getvalue()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(data)
+    header = {
+        "format_version": FORMAT_VERSION,
+        "problem": _problem(model, cfg, N),
+        "fingerprint": problem_fingerprint(specs, N),
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "tables": {
+            key: {
+                **_spec_json(ts),
+                "sequences": ["".join(m.value[0] for m in p.seq) for p in ps],
+                "sequence_index": [p.seq_index for p in ps],
+                "regions": [len(p.regions) for p in ps],
+                "stats": [p.stats for p in ps],
+                "theta_dim": int(tab.T.shape[1]),
+            }
+            for key, (ts, tab, ps) in tables.items()
+        },
+        "build": {
+            "command": command,
+            "seconds": seconds,
+            "workers": workers,
+            "options": asdict(opts),
+            "file_bytes": len(data),
+        },
+    }
+    header_path(out).write_text(json.dumps(header, indent=1, default=float) + "\n")
+    return header
+
+
+def _log_part(key: str, part: Partition, t0: float) -> None:
+    st = part.stats
+    log.info(
+        "%s %s: %d regions (%d dropped, complete %d) in %.1f s CPU; t = %.0f s",
+        key,
+        "".join(m.value[0] for m in part.seq),
+        len(part.regions),
+        int(st.get("dropped", 0)),
+        int(st.get("complete", 0)),
+        st.get("cpu_seconds", 0.0),
+        time.perf_counter() - t0,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# load
+
+
+def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Table]]:
+    """Tables of ``path`` for ``specs``; TableError (one line: file and mismatch) if unusable."""
+    path = Path(path)
+    hp = header_path(path)
+    if not path.is_file() or not hp.is_file():
+        raise TableError(
+            f"{path}: explicit table missing (build it with `hil-controller build --out {path}`)"
+        )
+    try:
+        header = json.loads(hp.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TableError(f"{hp}: unreadable header ({exc})") from None
+    data = path.read_bytes()
+    if header.get("format_version") != FORMAT_VERSION:
+        raise TableError(f"{path}: format version {header.get('format_version')} != {FORMAT_VERSION}")
+    if hashlib.sha256(data).hexdigest() != header.get("sha256"):
+        raise TableError(
+            f"{path}: checksum mismatch (sha256 of the file differs from its header): corrupt table"
+        )
+    N = specs.lon.N
+    want = json.loads(json.dumps(_problem(specs.model, specs.config, N), default=float))
+    got = header.get("problem", {})
+    for part in ("model", "config"):
+        for k, v in want[part].items():
+            if got.get(part, {}).get(k) != v:
+                raise TableError(
+                    f"{path}: built for {part}.{k} = {got.get(part, {}).get(k)!r}, this controller has {v!r}"
+                )
+    if got.get("N") != N:
+        raise TableError(f"{path}: built for horizon N = {got.get('N')}, this controller has N = {N}")
+    if header.get("fingerprint") != problem_fingerprint(specs, N):
+        raise TableError(f"{path}: problem fingerprint differs (mpc.py's QPs or references changed): rebuild")
+    try:
+        npz = np.load(io.BytesIO(data))
+        out: dict[str, dict[Mode, Table]] = {s: {} for s in SUBSYSTEMS}
+        for ts in table_specs(specs.model, specs.config):
+            key = ts.key.replace("/", "_")
+            if f"{key}/ptr" not in npz:
+                continue
+            arr = {f: npz[f"{key}/{f}"] for f in _FIELDS}
+            spec = getattr(specs, ts.subsystem)
+            out[ts.subsystem][ts.mode] = Table(
+                spec=ts,
+                layout=table_key_layout(spec),
+                u_max=spec.u_max,
+                R_p=float(spec.modes[ts.mode].R),
+                **arr,
+            )
+    except (OSError, ValueError, KeyError) as exc:
+        raise TableError(f"{path}: unreadable table data ({exc})") from None
+    return out
+
+
+def build_main(argv: list[str] | None = None) -> int:
+    """``hil-controller build``: build the explicit tables into a file (default: the shipped one)."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="hil-controller build", description=build_main.__doc__)
+    p.add_argument("--out", help="table file (.npz; header .json alongside); default controllers/data/...")
+    p.add_argument("--model", help="VehicleModel overrides (YAML)")
+    p.add_argument("--horizon", type=int, help="horizon N (default: the model's)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--n-check", type=int, default=BuildOptions.n_check, help="hole-check samples per round")
+    p.add_argument("--max-regions", type=int, default=BuildOptions.max_regions, help="per sequence")
+    p.add_argument("--max-seconds", type=float, default=BuildOptions.max_seconds, help="per sequence")
+    p.add_argument("--subsystems", default=",".join(SUBSYSTEMS))
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
+    model = VehicleModel.from_yaml(args.model) if args.model else VehicleModel()
+    if args.horizon:
+        model = VehicleModel.from_mapping({"N": args.horizon}, model)
+    out = Path(args.out) if args.out else default_table_path(model.N)
+    cmd = "hil-controller build " + " ".join(argv if argv is not None else sys.argv[2:])
+    header = build_tables(
+        out,
+        model,
+        None,
+        model.N,
+        BuildOptions(n_check=args.n_check, max_regions=args.max_regions, max_seconds=args.max_seconds),
+        workers=args.workers,
+        command=cmd.strip(),
+        subsystems=tuple(args.subsystems.split(",")),
+    )
+    summary = {k: sum(v["regions"]) for k, v in header["tables"].items()}
+    sys.stdout.write(
+        json.dumps(
+            {
+                "out": str(out),
+                "seconds": header["build"]["seconds"],
+                "bytes": header["build"]["file_bytes"],
+                "regions": summary,
+            }
+        )
+        + "\n"
+    )
+    return 0

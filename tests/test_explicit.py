@@ -1,0 +1,102 @@
+"""Explicit hybrid MPC: a small-horizon (N = 2) table built here agrees with fresh online solves;
+Algorithm 1 and the index agree; corrupt or mismatched tables are refused with a clear error."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers.base import ControlInput, Reference
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.bench_explicit import verify_explicit
+from controllers.hybrid.controller import HybridOnline
+from controllers.hybrid.explicit import BuildOptions, HybridExplicit, table_traversal
+from controllers.hybrid.mpc import build_specs
+from controllers.hybrid.tables import TableError, build_tables, header_path, load_tables
+from controllers.model import VehicleModel
+
+N = 2
+MODEL = VehicleModel.from_mapping({"N": N})
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("tables") / f"hybrid_explicit_N{N}.npz"
+    build_tables(out, MODEL, None, N, BuildOptions(n_check=300, max_rounds=5), workers=2, command="test")
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_explicit_equals_online_on_random_states(table: Path) -> None:
+    res = verify_explicit(1000, seed=11, model=MODEL, table_path=table)
+    for sub in ("lon", "lat", "alt"):
+        r = res[sub]
+        assert r["states"] == 1000
+        assert r["in_domain"] >= 950, r  # states inside the envelope with no region: online fallback
+        assert r["exact_over_tol"] == 0, r  # |u_explicit - u_exact| <= 1e-6 on every in-domain state
+        assert r["exact_max_du"] < 1e-6
+        assert r["sequential_vs_indexed_differ"] == 0  # the index returns Algorithm 1's input
+
+
+def test_algorithm1_out_of_domain_keeps_previous_input(table: Path) -> None:
+    tables = load_tables(table, build_specs(MODEL))
+    t = tables["lon"][Mode.FF]
+    zeta = np.array(t.spec.hi) + 1.0  # outside the envelope box
+    theta = np.zeros(t.T.shape[1])
+    assert table_traversal(t, zeta, theta, 0.123) == (0.123, False, -1)
+    assert t.lookup(zeta, theta, 0.123) == (0.123, False, -1)
+
+
+def test_controller_matches_online_at_hover(table: Path) -> None:
+    ex = HybridExplicit(MODEL, table_path=str(table))
+    on = HybridOnline(MODEL)
+    assert ex.name == "hybrid-explicit"
+    for k in range(5):
+        inp = ControlInput(
+            t=0.02 * k,
+            x_lon=np.array([-0.8, 0.05, -0.01, 0.1]),
+            x_lat=np.array([0.02, 0.0, 0.01, 0.0]),
+            x_alt=np.array([-1.0, 0.05]),
+            psi=0.0,
+            contact=False,
+            ref=Reference(x=-0.75, y=0.0, z=-1.0, vx=0.1),
+        )
+        a, b = ex.step(inp), on.step(inp)
+        assert a.internals["out_of_domain"] == 0.0
+        assert (
+            abs(a.pitch - b.pitch) < 1e-6 and abs(a.roll - b.roll) < 1e-6 and abs(a.thrust - b.thrust) < 1e-6
+        )
+
+
+def test_corrupt_table_is_refused(table: Path, tmp_path: Path) -> None:
+    bad = tmp_path / table.name
+    shutil.copy(table, bad)
+    shutil.copy(header_path(table), header_path(bad))
+    data = bytearray(bad.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    with pytest.raises(TableError, match="checksum mismatch") as exc:
+        HybridExplicit(MODEL, table_path=str(bad))
+    assert str(bad) in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_mismatched_problem_is_refused(table: Path, tmp_path: Path) -> None:
+    with pytest.raises(TableError, match=r"model\.c_pitch") as exc:
+        HybridExplicit(VehicleModel.from_mapping({"N": N, "c_pitch": 480.0}), table_path=str(table))
+    assert str(table) in str(exc.value)
+    with pytest.raises(TableError, match=r"N = 2, this controller has 3"):
+        load_tables(table, build_specs(VehicleModel.from_mapping({"N": 3})))
+    # a header edited to claim the current problem but with another fingerprint is refused too
+    hdr = json.loads(header_path(table).read_text())
+    hdr["fingerprint"] = "0" * 64
+    other = tmp_path / table.name
+    shutil.copy(table, other)
+    header_path(other).write_text(json.dumps(hdr))
+    with pytest.raises(TableError, match="fingerprint"):
+        load_tables(other, build_specs(MODEL))
+    with pytest.raises(TableError, match="missing"):
+        load_tables(tmp_path / "nothing.npz", build_specs(MODEL))
