@@ -117,7 +117,9 @@ def write_can(run: Run, path: Path) -> int:
         )
     msgs = can_messages(run)
     if not msgs:
-        raise NoCanError(f"{run.path}: no CAN frames in this recording ({CAN_RAW} is empty)")
+        raise NoCanError(
+            f"{run.path}: no CAN in this recording ({CAN_RAW} holds no frames; the run used no CAN link)"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     writer: can.io.generic.MessageWriter = can.ASCWriter(path) if suffix == ".asc" else can.BLFWriter(path)
     try:
@@ -177,14 +179,16 @@ def cmd_export(args: argparse.Namespace, console: Console) -> int:
     if args.tlog:
         n, skipped = write_tlog(run, Path(args.tlog), args.tlog_bad)
         extra = f", {skipped} bad frames left out (--tlog-bad keeps them)" if skipped else ""
-        console.print(f"tlog: {n} MAVLink frames -> {args.tlog}{extra}", highlight=False)
+        console.print(f"tlog: {n} MAVLink frames -> {args.tlog}{extra}", highlight=False, soft_wrap=True)
     if args.csv:
         files = write_csv(run, Path(args.csv))
-        console.print(f"csv: {len(files)} topics -> {args.csv}/", highlight=False)
+        console.print(f"csv: {len(files)} topics -> {args.csv}/", highlight=False, soft_wrap=True)
     if args.layout:
         att = run.attachments.get(LAYOUT_ATTACHMENT)
         if att is None:
-            Console(stderr=True).print(f"error: {run.path}: no {LAYOUT_ATTACHMENT} attachment", markup=False)
+            Console(stderr=True).print(
+                f"error: {run.path}: no {LAYOUT_ATTACHMENT} attachment", markup=False, soft_wrap=True
+            )
             code = EXIT_INPUT
         else:
             Path(args.layout).write_bytes(att.data)
@@ -195,10 +199,10 @@ def cmd_export(args: argparse.Namespace, console: Console) -> int:
         try:
             n = write_can(run, Path(args.can))
         except NoCanError as e:
-            Console(stderr=True).print(f"error: {e}", markup=False, highlight=False)
+            Console(stderr=True).print(f"error: {e}", markup=False, highlight=False, soft_wrap=True)
             code = EXIT_INPUT
         else:
-            console.print(f"can: {n} frames -> {args.can}", highlight=False)
+            console.print(f"can: {n} frames -> {args.can}", highlight=False, soft_wrap=True)
     return code
 
 

@@ -178,7 +178,9 @@ def cmd_report(args: argparse.Namespace, console: Console) -> int:
     """``hil report``: write the page; exit 0 when every recording passed, else 1."""
     page, rows = build_report(Path(args.directory), Path(args.out) if args.out else None, args.inline)
     n_pass = sum(1 for r in rows if r["verdict"] and r["verdict"].get("passed"))
-    console.print(f"report: {page} ({len(rows)} recordings, {n_pass} passed)", highlight=False)
+    console.print(
+        f"report: {page} ({len(rows)} recordings, {n_pass} passed)", highlight=False, soft_wrap=True
+    )
     return 0 if n_pass == len(rows) else 1
 
 

@@ -240,8 +240,10 @@ def render(console: Console, data: dict[str, Any]) -> None:
     f = data["faults"]
     if not f["recorded"]:
         console.print(f"faults: no {FAULT_STATE} topic in this recording (no fault injected)")
+    elif not f["events"]:
+        console.print(f"faults: none ({FAULT_STATE} present, no events)")
     elif not f["windows"]:
-        console.print(f"faults: {FAULT_STATE} present, {len(f['events'])} events, no active window")
+        console.print(f"faults: {FAULT_STATE} has {len(f['events'])} events but no fault was active")
     else:
         ft = Table(title="fault timeline (sim s)")
         for col in ("fault", "start", "end", "detail"):
@@ -250,6 +252,9 @@ def render(console: Console, data: dict[str, Any]) -> None:
             end = "(still active at end)" if w["end_s"] is None else f"{w['end_s']:.3f}"
             ft.add_row(w["fault"], f"{w['start_s']:.3f}", end, w["detail"])
         console.print(ft)
+        for e in f["events"]:
+            if e["active"] is None:  # end-of-run summaries: did each fault take effect
+                console.print(f"fault {e['fault']} at {e['t_s']:.3f} s: {e['detail']}", markup=False, highlight=False)
     if data["checks"]:
         ct = Table(title="checks")
         for col in ("check", "measured", "bound", "result", "detail"):
@@ -310,6 +315,8 @@ def render_compare(console: Console, cmp: dict[str, Any]) -> None:
 
 def cmd_review(args: argparse.Namespace, console: Console) -> int:
     """``hil review``: print (or emit as JSON) the review; exit code = verdict."""
+    if not console.is_terminal and console.width < 150:  # piped or captured: keep table rows whole
+        console = Console(width=150, force_terminal=False, no_color=console.no_color)
     run = load(Path(args.recording))
     data = review_data(run)
     other = load(Path(args.against)) if args.against else None

@@ -30,6 +30,7 @@ FAULT_STATE = "/fault/state"
 CAN_RAW = "/bus/can/raw"
 INK = "/sim/ink"
 
+_NEUTRAL_WORDS = {"summary", "status", "report"}
 _ACTIVE_WORDS = {"start", "started", "begin", "active", "on", "injected", "true", "1"}
 _NAME_KEYS = ("name", "fault", "id", "label")
 
@@ -188,8 +189,9 @@ class Run:
                 pts.append([_num(d.get("x")), _num(d["y"]), _num(d["z"])])
         return np.array(pts, dtype=float).reshape(-1, 3)
 
-    def fault_events(self) -> list[tuple[float, str, bool, str]]:
-        """/fault/state messages as (t s, fault name, active, detail), read generically."""
+    def fault_events(self) -> list[tuple[float, str, bool | None, str]]:
+        """/fault/state messages as (t s, fault name, active, detail), read generically; ``active`` is
+        None for a neutral event (``event: summary``: counters at the end of the run)."""
         out = []
         for t, d in self.rows(FAULT_STATE):
             name = next((str(d[k]) for k in _NAME_KEYS if d.get(k) not in (None, "")), "")
@@ -205,6 +207,8 @@ class Run:
         open_: dict[str, tuple[float, str]] = {}
         out: list[FaultWindow] = []
         for t, name, active, detail in self.fault_events():
+            if active is None:
+                continue
             if active and name not in open_:
                 open_[name] = (t, detail)
             elif not active and name in open_:
@@ -255,22 +259,31 @@ def _pad(v: Any, n: int) -> list[float]:
     return (vals + [math.nan] * n)[:n]
 
 
-def _is_active(d: dict[str, Any]) -> bool:
+def _is_active(d: dict[str, Any]) -> bool | None:
     for k in ("active", "on", "enabled"):
         if isinstance(d.get(k), bool):
             return bool(d[k])
     for k in ("state", "event", "phase", "status"):
         v = d.get(k)
         if isinstance(v, str):
-            return v.strip().lower() in _ACTIVE_WORDS
+            word = v.strip().lower()
+            return None if word in _NEUTRAL_WORDS else word in _ACTIVE_WORDS
         if isinstance(v, bool):
             return v
     return True
 
 
 def _detail(d: dict[str, Any]) -> str:
-    keep = {k: v for k, v in d.items() if k not in _NAME_KEYS and k not in ("active", "state", "event")}
-    return ", ".join(f"{k}={v}" for k, v in keep.items() if not isinstance(v, dict | list))[:120]
+    skip = {*_NAME_KEYS, "active", "state", "event", "t_s", "started_s", "ended_s"}
+    parts = []
+    for k, v in d.items():
+        if k in skip or v in (None, "") or isinstance(v, list):
+            continue
+        if isinstance(v, dict):
+            parts.extend(f"{k2}={v2:g}" if isinstance(v2, float) else f"{k2}={v2}" for k2, v2 in v.items())
+        else:
+            parts.append(f"{k}={v}")
+    return ", ".join(parts)[:160]
 
 
 def _read_indexed(path: Path) -> tuple[dict[str, Topic], dict[str, dict[str, str]], dict[str, Attachment]]:
