@@ -254,7 +254,9 @@ def render(console: Console, data: dict[str, Any]) -> None:
         console.print(ft)
         for e in f["events"]:
             if e["active"] is None:  # end-of-run summaries: did each fault take effect
-                console.print(f"fault {e['fault']} at {e['t_s']:.3f} s: {e['detail']}", markup=False, highlight=False)
+                console.print(
+                    f"fault {e['fault']} at {e['t_s']:.3f} s: {e['detail']}", markup=False, highlight=False
+                )
     if data["checks"]:
         ct = Table(title="checks")
         for col in ("check", "measured", "bound", "result", "detail"):
