@@ -102,23 +102,31 @@ class Mission:
                 pts += [(a, z), (b, z)]
             self.path_yz = np.array(pts)
         elif m.write is not None:
-            c = m.write
-            self.dock, self.speed, self.force, self.dwell_s = c.dock, c.speed_m_s, c.force_n, c.dwell_s
-            strokes = text_strokes(c.text, c.height_m, c.font)
+            wr = m.write
+            self.dock, self.speed, self.force, self.dwell_s = wr.dock, wr.speed_m_s, wr.force_n, wr.dwell_s
+            strokes = text_strokes(wr.text, wr.height_m, wr.font)
             # Text runs towards world -y (left to right as seen from the vehicle facing the wall).
-            yz = [np.column_stack((c.origin[0] - s[:, 0], c.origin[1] + s[:, 1])) for s in strokes]
+            yz = [np.column_stack((wr.origin[0] - s[:, 0], wr.origin[1] + s[:, 1])) for s in strokes]
             self.path_yz = np.vstack(yz)
         elif m.slide is not None:
-            c = m.slide
-            self.dock, self.speed, self.force, self.dwell_s = c.dock, c.speed_m_s, c.force_n, c.dwell_s
-            self.path_yz = np.array(c.waypoints, dtype=float)
+            sl = m.slide
+            self.dock, self.speed, self.force, self.dwell_s = sl.dock, sl.speed_m_s, sl.force_n, sl.dwell_s
+            self.path_yz = np.array(sl.waypoints, dtype=float)
         if self.dock is not None and self.surface_x is None:
             raise ValueError("a contact mission needs world.wall or world.pipe_wall")
+        # dock.via: waypoints flown before the hover and the approach, which then start from the last one
+        self.approach_from = self.start.copy()
+        self.via_pts: np.ndarray | None = None
+        self.via_s = 0.0
+        if self.dock is not None and self.dock.via:
+            self.via_pts = np.vstack([self.start, np.array(self.dock.via, dtype=float)])
+            self.via_s = _length(self.via_pts) / self.dock.via_speed_m_s
+            self.approach_from = self.via_pts[-1].copy()
         if self.dock is not None:
             d = self.dock
             self.target_x = self.surface_x - CONTACT_OFFSET_M + d.push_past_m  # type: ignore[operator]
-            self.approach_s = max(0.0, self.target_x - self.start[0]) / d.approach_speed_m_s
-            self.path_t0 = d.settle_s + self.approach_s + self.dwell_s
+            self.approach_s = max(0.0, self.target_x - self.approach_from[0]) / d.approach_speed_m_s
+            self.path_t0 = self.via_s + d.settle_s + self.approach_s + self.dwell_s
         self.waypoints = (
             None if m.waypoints is None else np.vstack([self.start, np.array(m.waypoints.waypoints)])
         )
@@ -135,16 +143,20 @@ class Mission:
             return MissionRef(p, tangent * m.waypoints.speed_m_s, self.yaw, None)
         assert self.dock is not None
         d = self.dock
-        pos = self.start.copy()
+        a0 = self.approach_from
+        pos = a0.copy()
         vel = np.zeros(3)
-        first = self.path_yz[0] if self.path_yz is not None else self.start[1:]
-        tau = t_s - d.settle_s
-        if tau > 0 and tau < self.approach_s:
+        first = self.path_yz[0] if self.path_yz is not None else a0[1:]
+        tau = t_s - self.via_s - d.settle_s
+        if self.via_pts is not None and t_s < self.via_s:
+            pos, tangent = _polyline(self.via_pts, t_s * d.via_speed_m_s)
+            vel = tangent * d.via_speed_m_s
+        elif tau > 0 and tau < self.approach_s:
             frac = tau / self.approach_s
-            pos[0] = self.start[0] + tau * d.approach_speed_m_s
-            pos[1:] = self.start[1:] + frac * (first - self.start[1:])
+            pos[0] = a0[0] + tau * d.approach_speed_m_s
+            pos[1:] = a0[1:] + frac * (first - a0[1:])
             vel[0] = d.approach_speed_m_s
-            vel[1:] = (first - self.start[1:]) / self.approach_s
+            vel[1:] = (first - a0[1:]) / self.approach_s
         elif tau >= self.approach_s:
             pos[0] = self.target_x
             pos[1:] = first
