@@ -104,3 +104,18 @@ def get(factory: pytest.TempPathFactory) -> Recordings:
         )
         assert rcs["failing"] == 1, "a 1e-6 m position bound cannot pass"
     return _CACHE["recs"]
+
+
+def get_fault_run(factory: pytest.TempPathFactory) -> tuple[Path, int]:
+    """A real run of scenarios/dock_position_loss.yaml (mocap blackout), made on first use."""
+    if "fault" not in _CACHE_FAULT:
+        sc = ROOT / "scenarios/dock_position_loss.yaml"
+        if not sc.exists():
+            pytest.skip("scenarios/dock_position_loss.yaml not in this tree")
+        rcs: dict[str, int] = {}
+        path = _one(factory.mktemp("faultrun"), sc, rcs, "fault")
+        _CACHE_FAULT["fault"] = (path, rcs["fault"])
+    return _CACHE_FAULT["fault"]
+
+
+_CACHE_FAULT: dict[str, tuple[Path, int]] = {}

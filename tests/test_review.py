@@ -21,7 +21,7 @@ from mcap.stream_reader import StreamReader
 
 from hil import cli, plots
 from hil.recording import recover, summary
-from tests._hilruns import Recordings, get, hil
+from tests._hilruns import Recordings, get, get_fault_run, hil
 
 TS_DIR = Path(__file__).parent / "ts"
 MCAP_NPM = ("@mcap/core@2.2.2", "@mcap/nodejs@1.0.2", "@mcap/support@1.1.0")  # the versions checked
@@ -341,3 +341,33 @@ def test_typescript_check_catches_a_corrupt_chunk(recs: Recordings, tmp_path: Pa
     bad.write_bytes(bytes(raw))
     r = _ts_check(mcap_ts, [bad])[str(bad)]
     assert r["errors"], "a corrupt chunk must be reported"
+
+
+@pytest.mark.timeout(240)
+def test_review_fault_timeline_and_blackout_figure(
+    tmp_path_factory: pytest.TempPathFactory, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A real fault run: the /fault/state window is shown and the estimator figure reports the same
+    largest error in the blackout as the run's own estimator_error check."""
+    path, run_rc = get_fault_run(tmp_path_factory)
+    rc, data = review_json(capsys, path, "--plots", str(tmp_path))
+    assert rc == run_rc
+    [w] = [w for w in data["faults"]["windows"] if "mocap" in w["detail"]]
+    assert 0 < w["start_s"] < w["end_s"] < data["end_s"]
+    assert any(e["active"] is None for e in data["faults"]["events"])  # the end-of-run summary
+    est = {c["name"]: c for c in data["checks"]}.get("estimator_error")
+    if est is not None:
+        from hil import plots as p
+        from hil.rundata import load
+
+        run = load(path)
+        internal, tr = run.internal(), run.truth()
+        t = internal["t"]
+        e = p.ned_to_world(np.column_stack([internal[f"est_{c}"] for c in "xyz"])) - np.column_stack(
+            [np.interp(t, tr["t"], tr["pos"][:, i]) for i in range(3)]
+        )
+        sel = (t >= w["start_s"]) & (t <= w["end_s"])
+        assert np.linalg.norm(e[sel], axis=1).max() == pytest.approx(est["measured"], rel=0.05)
+    assert (tmp_path / "estimator.png").stat().st_size > 10_000
+    text = hil("review", str(path)).stdout
+    assert "fault timeline" in text and w["fault"] in text
