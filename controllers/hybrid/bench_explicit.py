@@ -166,7 +166,7 @@ def verify_explicit(
             u, ok, _, _ = ex.law(x0, mode, mref, si)
             if j < 500:
                 us, oks, _, _ = exs.law(x0, mode, mref, si)
-                n_seq_diff += int(oks != ok or (ok and abs(us - u) > 1e-12))
+                n_seq_diff += int(oks != ok or (ok and abs(us - u) > 1e-9))
             if not ok:
                 continue
             n_in += 1

@@ -54,7 +54,7 @@ from controllers.model import VehicleModel
 SUBSYSTEMS = ("lon", "lat", "alt")
 TIE_TOL = 1e-9  # relative cost tie tolerance, the same as HybridMPC.solve
 INSIDE_TOL = 1e-8  # region membership tolerance on H^r zeta <= K^r (unit rows, zeta units)
-MANIFOLD_TOL = 1e-7  # max |v - v_c - T theta| (relative) for a reference to be on the table's manifold
+MANIFOLD_TOL = 1e-6  # max |v - v_c - T theta| (relative) for a reference to be on the table's manifold
 
 
 # --------------------------------------------------------------------------------------------------
@@ -355,6 +355,7 @@ class Table:
     R_p: float
     complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
     _index: _KDIndex | None = None
+    _part_index: dict[int, _KDIndex] = field(default_factory=dict)
     last_hits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
@@ -367,7 +368,8 @@ class Table:
         v = np.concatenate([x0, mref.y_ref.ravel(), mref.u_ref.ravel(), mref.x_term.ravel(), mref.p])
         d = v - self.v_c
         th = self.T.T @ d
-        if np.max(np.abs(d - self.T @ th)) > MANIFOLD_TOL * (1.0 + float(np.max(np.abs(v)))):
+        # |d - T theta|^2 = |d|^2 - |theta|^2 (T orthonormal)
+        if float(d @ d - th @ th) > (MANIFOLD_TOL * (1.0 + float(d @ d))) ** 2 + 1e-12:
             return None
         return self.Zv @ v, th
 
@@ -385,6 +387,23 @@ class Table:
         if self._index is None:
             self._index = _KDIndex(self)
         return self._index
+
+    def lookup_partition(self, zeta: np.ndarray, part: int, u_prev: float) -> tuple[float, bool, int]:
+        """One partition (its own k-d tree; regions do not overlap but on boundaries, where laws agree)."""
+        ix = self._part_index.get(part)
+        if ix is None:
+            ix = self._part_index[part] = _KDIndex(self, np.flatnonzero(self.part == part))
+        cand = ix.candidates(zeta)
+        if cand.size == 0:
+            self.last_hits = cand
+            return u_prev, False, -1
+        viol = self.Hc[ix.row_sel(cand)] @ zeta - self.Kc[ix.row_sel(cand)]
+        hit = cand[np.maximum.reduceat(viol, ix.offsets(cand)) <= INSIDE_TOL]
+        self.last_hits = hit
+        if hit.size == 0:
+            return u_prev, False, -1
+        r = int(hit[0])
+        return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
 
     def lookup(
         self, zeta: np.ndarray, theta: np.ndarray, u_prev: float, part_mask: np.ndarray | None = None
@@ -477,7 +496,9 @@ def table_traversal(
 class _KDIndex:
     """Axis-aligned k-d tree over the regions' bounding boxes; leaves list candidate regions."""
 
-    def __init__(self, table: Table, leaf_size: int = 12, max_depth: int = 40) -> None:
+    def __init__(
+        self, table: Table, ids: np.ndarray | None = None, leaf_size: int = 12, max_depth: int = 40
+    ) -> None:
         lo, hi = table.bbox_lo, table.bbox_hi
         d = lo.shape[1]
         self.dim: list[int] = []
@@ -525,7 +546,7 @@ class _KDIndex:
             self.right[node] = build(ri, clo_r, chi, depth + 1)
             return node
 
-        build(np.arange(table.n_regions), box_lo.copy(), box_hi.copy(), 0)
+        build(np.arange(table.n_regions) if ids is None else ids, box_lo.copy(), box_hi.copy(), 0)
         # per leaf: concatenated row indices and reduceat offsets
         self._rows: list[np.ndarray] = []
         self._offs: list[np.ndarray] = []
@@ -776,7 +797,9 @@ class ExplicitMPC:
     """Drop-in for :class:`HybridMPC` answering from the tables; the online solve as fallback.
 
     ``solve`` has HybridMPC's signature. Counters: ``n_out_of_domain`` (no region held the state, or its
-    reference was off the table's manifold; the online MPC answered), ``last_in_domain``.
+    reference was off the table's manifold; the online MPC answered), ``n_partial_online`` (a partition
+    the build left incomplete had no region at the state, so that one sequence was solved online),
+    ``last_in_domain``.
     ``method`` 'indexed' (k-d index) or 'sequential' (Algorithm 1 loop).
     """
 
@@ -790,11 +813,15 @@ class ExplicitMPC:
         self.method = method
         self.u_prev = 0.0
         self.n_out_of_domain = 0
+        self.n_partial_online = 0  # steps where a truncated partition's sequence was solved online
         self.last_in_domain = True
         self.last_region = -1
         self._masks: dict[tuple[Mode, int], np.ndarray] = {}
+        self._parts: dict[tuple[Mode, int], int] = {}
+        self._all_complete = {m: t.complete is None or bool(np.all(t.complete)) for m, t in tables.items()}
         for m, t in tables.items():
             for j, si in enumerate(t.seq_index):
+                self._parts[(m, int(si))] = j
                 mask = np.zeros(t.seq_index.size, dtype=bool)
                 mask[j] = True
                 self._masks[(m, int(si))] = mask
@@ -815,17 +842,33 @@ class ExplicitMPC:
             mask = self._masks.get((mode, sequence_index))
             if mask is None:
                 return self.u_prev, False, -1, -1
-        if self.method == "indexed":
+        if self.method == "indexed" and mask is not None:
+            u, ok, r = t.lookup_partition(zeta, self._parts[(mode, sequence_index)], self.u_prev)  # type: ignore[index]
+        elif self.method == "indexed":
             u, ok, r = t.lookup(zeta, theta, self.u_prev, mask)
         else:
             u, ok, r = table_traversal(t, zeta, theta, self.u_prev, mask)
-        if ok and t.complete is not None and not np.all(t.complete):
-            # a truncated partition without a region here may still hold the optimum: not in domain
+        if not self._all_complete[mode] and t.complete is not None:
+            # a truncated partition (build time cap) without a region here may still hold the optimum:
+            # solve that one sequence online and compare full costs (same selection as HybridMPC.solve)
             open_parts = np.flatnonzero(~t.complete.astype(bool))
             if mask is not None:
                 open_parts = open_parts[mask[open_parts]]
-            if open_parts.size and not np.all(np.isin(open_parts, t.part[t.last_hits])):
-                return self.u_prev, False, -1, -1
+            missing = open_parts[~np.isin(open_parts, t.part[t.last_hits])]
+            if missing.size:
+                self.n_partial_online += 1
+                best_J = t.region_cost(r, zeta, float(t.seq_costs(theta)[t.part[r]])) if ok else math.inf
+                best_u = u
+                for pj in missing:
+                    si_j = int(t.seq_index[pj])
+                    feas, cost, U = self.online._qps[si_j].solve(x0, ref)
+                    tol = TIE_TOL * (1.0 + abs(cost))
+                    if feas and (
+                        cost < best_J - tol or (abs(cost - best_J) <= tol and abs(U[0]) < abs(best_u))
+                    ):
+                        best_J, best_u, ok, r, si_online = cost, _clip(float(U[0]), t.u_max), True, -1, si_j
+                if r == -1 and ok:
+                    return best_u, True, si_online, -1
         si = int(t.seq_index[t.part[r]]) if ok else -1
         return u, ok, si, r
 
@@ -847,6 +890,10 @@ class ExplicitMPC:
                 self.u_prev = sol.u0
             return sol
         self.u_prev = u
+        if r < 0:  # the optimum came from a truncated partition's online solve
+            sol = self.online.solve(x0, mode, ref, si)
+            sol.u0 = u
+            return sol
         t = self.tables[mode]
         zeta = t.Zv @ np.concatenate([x0, t.layout.vec(ref)])
         U = t.FU[r] @ zeta + t.GU[r]
@@ -901,6 +948,7 @@ class HybridExplicit(HybridOnline):
         for s, f in flags.items():
             out.internals[f"out_of_domain_{s}"] = 1.0 if f else 0.0
             out.internals[f"n_out_of_domain_{s}"] = float(self.explicit[s].n_out_of_domain)
+            out.internals[f"n_partial_online_{s}"] = float(self.explicit[s].n_partial_online)
         out.internals["region_lon"] = float(self.explicit["lon"].last_region)
         return out
 
