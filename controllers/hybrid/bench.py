@@ -3,6 +3,8 @@
 ``bench_online`` returns a JSON-serialisable dict (times in microseconds, wall clock, this process):
 for each solver and subsystem the median and p99 of one step's solve (all admissible sequences for lon;
 one QP along the constant-mode sequence for lat/alt, as the controller does when lon keeps its mode).
+``explicit`` (from bench_explicit.py): online vs explicit sequential (Algorithm 1) and indexed on the
+shipped tables' envelope, region counts, table size, and ``ratio_vs_<solver>`` (indexed / online).
 """
 
 from __future__ import annotations
@@ -116,4 +118,18 @@ def bench_online(n_states: int, seed: int, model: VehicleModel | None = None) ->
             }
         per["total_median_us"] = float(sum(per[s]["median_us"] for s in ("lon", "lat", "alt")))
         result["solvers"][solver] = per
+    result.update(_explicit_section(n_states, seed, model))
     return result
+
+
+def _explicit_section(n_states: int, seed: int, model: VehicleModel | None) -> dict:
+    """Explicit vs online on the tables' envelope (controllers.hybrid.bench_explicit), or the table error."""
+    from controllers.hybrid.bench_explicit import bench_explicit
+    from controllers.hybrid.tables import TableError
+
+    try:
+        ex = bench_explicit(n_states, seed, model)
+    except TableError as exc:
+        return {"explicit": {"error": str(exc)}}
+    ratios = {k: v for k, v in ex.items() if k.startswith("ratio_vs_")}
+    return {"explicit": ex, **ratios}
