@@ -127,7 +127,8 @@ def wall_plane(run: Run, path: Path) -> Path:
         ax.set_xlim(centre[0] - half * 4 / 3, centre[0] + half * 4 / 3)
         ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("y (m, world)")
+    ax.invert_xaxis()  # seen from the vehicle, facing the wall (+x): world +y is to the left
+    ax.set_xlabel("y (m, world; as seen facing the wall, +y to the left)")
     ax.set_ylabel("z (m, world)")
     ax.set_title(f"wall plane (y-z): {_title(run)}")
     ax.grid(alpha=0.3)
@@ -337,7 +338,8 @@ def compare_figures(
         if len(tr["t"]):
             ax.plot(tr["pos"][:, 1], tr["pos"][:, 2], ls, lw=1.2, label=lab)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("y (m, world)")
+    ax.invert_xaxis()
+    ax.set_xlabel("y (m, world; as seen facing the wall, +y to the left)")
     ax.set_ylabel("z (m, world)")
     ax.set_title("wall plane (y-z), A vs B", fontsize=10)
     ax.grid(alpha=0.3)
