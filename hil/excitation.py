@@ -4,7 +4,8 @@ The controller under test keeps flying (it holds position as usual); on top of i
 references (rad, wire NED/FRD Euler ZYX) the harness adds, axis after axis, a logarithmic chirp of a
 modest amplitude, faded in and out with a raised-cosine taper. What the attitude loop actually got (setpoint
 plus excitation) is what ``/sim/actuator_applied`` records; the excitation alone goes on ``/sim/excitation``
-(same sim times), so ``hil identify`` can find the windows and use the signal as an instrument.
+(same sim times, inside the windows only) with the interval mean of the applied reference, so
+``hil identify`` can find the windows and use the signal as an instrument.
 
 Scenario key (all times in s of sim time, frequencies in Hz, amplitude in degrees)::
 
@@ -41,6 +42,9 @@ SCHEMA: dict[str, Any] = {
         "f0_hz": {"type": "number"},
         "f1_hz": {"type": "number"},
         "amplitude_rad": {"type": "number"},
+        "applied_mean_rad": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+        "mean_over_us": {"type": "integer"},
+        "physics_dt_us": {"type": "integer"},
     },
 }
 
@@ -49,7 +53,7 @@ class ExcitationCfg(BaseModel):
     """Scenario ``excitation:``: log chirps on the attitude references, one axis after the other.
 
     ``start_s``: sim time (s) of the first window; ``per_axis_s``: length (s) of each axis's window;
-    ``gap_s``: quiet time (s) between windows; ``taper_s``: raised-cosine fade in/out (s);
+    ``gap_s``: quiet time (s) after each window, still recorded with it; ``taper_s``: raised-cosine fade in/out (s);
     ``f0_hz``/``f1_hz``: chirp band; ``bands_hz``: per-axis band overrides (e.g. yaw is slower);
     ``amplitude_deg``: peak amplitude (deg) added to the controller's reference.
     """
@@ -83,7 +87,8 @@ class ExcitationCfg(BaseModel):
 
 @dataclass(frozen=True)
 class Window:
-    """One axis's excitation window: [t0_s, t1_s) of sim time (s), log chirp f0_hz -> f1_hz."""
+    """One axis's excitation window: chirp over [t0_s, t1_s) of sim time (s), log f0_hz -> f1_hz, then
+    ``tail_s`` of silence that is still recorded (the response dies out inside the analysed window)."""
 
     index: int
     axis: Axis
@@ -93,6 +98,7 @@ class Window:
     f1_hz: float
     amplitude_rad: float
     taper_s: float
+    tail_s: float = 0.0
 
     def value(self, t_s: float) -> tuple[float, float]:
         """(excitation in rad, instantaneous frequency in Hz) at sim time ``t_s``; 0 outside the window."""
@@ -119,7 +125,17 @@ def schedule(cfg: ExcitationCfg) -> list[Window]:
     for i, axis in enumerate(cfg.axes):
         f0, f1 = cfg.band(axis)
         out.append(
-            Window(i, axis, t, t + cfg.per_axis_s, f0, f1, math.radians(cfg.amplitude_deg), cfg.taper_s)
+            Window(
+                i,
+                axis,
+                t,
+                t + cfg.per_axis_s,
+                f0,
+                f1,
+                math.radians(cfg.amplitude_deg),
+                cfg.taper_s,
+                cfg.gap_s,
+            )
         )
         t += cfg.per_axis_s + cfg.gap_s
     return out
@@ -131,7 +147,11 @@ class ExcitationHook:
     The runner applies a new setpoint only when one falls due, so between setpoints ``plant.command``
     still holds last step's sum; the hook keeps the controller's own reference (``base``) and re-adds
     the excitation to it each physics step. Records ``/sim/excitation`` at the truth rate, at the same
-    sim times as ``/sim/actuator_applied``.
+    sim times as ``/sim/actuator_applied``: the excitation at that instant (``value_rad``) and the mean
+    roll, pitch, yaw reference (rad, NED/FRD) the loop got over the preceding record interval
+    [t - mean_over_us, t) (``applied_mean_rad``). The mean matters: the controller's setpoint is a
+    staircase that changes between records, and a point sample every 4 ms misplaces its edges by up to
+    one interval, which biases a frequency-domain fit; the interval mean is exact (a known boxcar filter).
     """
 
     def __init__(self, cfg: ExcitationCfg) -> None:
@@ -140,11 +160,13 @@ class ExcitationHook:
         self._base: tuple[float, float, float, float] | None = None
         self._last: tuple[float, float, float, float] | None = None
         self._registered = False
+        self._sum = [0.0, 0.0, 0.0]  # applied roll, pitch, yaw references summed since the last record
+        self._n = 0
 
     def active(self, t_s: float) -> Window | None:
-        """The window covering ``t_s`` (s), if any."""
+        """The window (chirp or its recorded tail) covering ``t_s`` (s), if any."""
         for w in self.windows:
-            if w.t0_s <= t_s < w.t1_s:
+            if w.t0_s <= t_s < w.t1_s + w.tail_s:
                 return w
         return None
 
@@ -152,31 +174,48 @@ class ExcitationHook:
         plant = runner.plant
         if plant.command is not self._last:  # a new setpoint (or a reset) since the last step
             self._base = plant.command
-        assert self._base is not None
+        base = self._base
+        assert base is not None
         t_us = plant.t_us
         w = self.active(t_us / 1e6)
+        value, freq = (0.0, 0.0) if w is None else w.value(t_us / 1e6)
         if w is None:
-            self._last = plant.command = self._base
-            return
-        value, freq = w.value(t_us / 1e6)
-        cmd = list(self._base)
-        cmd[_AXIS_INDEX[w.axis]] += value
-        out = (cmd[0], cmd[1], cmd[2], cmd[3])
+            out = base
+        else:
+            cmd = list(base)
+            cmd[_AXIS_INDEX[w.axis]] += value
+            out = (cmd[0], cmd[1], cmd[2], cmd[3])
         self._last = plant.command = out
-        if t_us % runner.truth_period_us == 0 and runner.rec is not None:
-            if not self._registered:
-                runner.rec.register_json(topics.EXCITATION, SCHEMA_NAME, SCHEMA)
-                self._registered = True
-            runner.rec.write_json(
-                topics.EXCITATION,
-                t_us,
-                {
-                    "axis": w.axis,
-                    "value_rad": value,
-                    "f_hz": freq,
-                    "window": w.index,
-                    "f0_hz": w.f0_hz,
-                    "f1_hz": w.f1_hz,
-                    "amplitude_rad": w.amplitude_rad,
-                },
-            )
+        if t_us % runner.truth_period_us == 0:
+            if w is not None and runner.rec is not None and self._n > 0:
+                self._write(runner, t_us, w, value, freq)
+            self._sum = [0.0, 0.0, 0.0]
+            self._n = 0
+        s = self._sum
+        s[0] += out[0]
+        s[1] += out[1]
+        s[2] += out[2]
+        self._n += 1
+
+    def _write(self, runner: Runner, t_us: int, w: Window, value: float, freq: float) -> None:
+        assert runner.rec is not None
+        if not self._registered:
+            runner.rec.register_json(topics.EXCITATION, SCHEMA_NAME, SCHEMA)
+            self._registered = True
+        n = self._n
+        runner.rec.write_json(
+            topics.EXCITATION,
+            t_us,
+            {
+                "axis": w.axis,
+                "value_rad": value,
+                "f_hz": freq,
+                "window": w.index,
+                "f0_hz": w.f0_hz,
+                "f1_hz": w.f1_hz,
+                "amplitude_rad": w.amplitude_rad,
+                "applied_mean_rad": [self._sum[0] / n, self._sum[1] / n, self._sum[2] / n],
+                "mean_over_us": n * runner.dt_us,
+                "physics_dt_us": runner.dt_us,
+            },
+        )
