@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.plant import CONTACT_OFFSET_M
+from hil.plant import CONTACT_OFFSET_M, PEN_OFFSET_Z_M
 from hil.scenario import DockMission, Scenario
 
 
@@ -66,6 +66,48 @@ def _polyline(points: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
     return points[i] + frac * seg[i], seg[i] / lengths[i]
 
 
+PATH_ACCEL_M_S2 = 0.1  # along-path acceleration limit: the path stops and restarts at sharp corners
+CORNER_RAD = np.radians(40.0)  # a turn sharper than this is a corner
+
+
+def _corner_pieces(points: np.ndarray) -> list[np.ndarray]:
+    """``points`` split at its sharp corners (and where the path doubles back), each piece a polyline."""
+    pieces, start = [], 0
+    for i in range(1, len(points) - 1):
+        a, b = points[i] - points[i - 1], points[i + 1] - points[i]
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        if na < 1e-9 or nb < 1e-9:
+            continue
+        if np.arccos(np.clip(a @ b / (na * nb), -1.0, 1.0)) > CORNER_RAD:
+            pieces.append(points[start : i + 1])
+            start = i
+    pieces.append(points[start:])
+    return [p for p in pieces if _length(p) > 1e-9]
+
+
+def _trapezoid(length: float, v: float, a: float, tau: float) -> tuple[float, float]:
+    """Arc length and speed at time ``tau`` along a rest-to-rest move of ``length`` (m), cruise speed
+    ``v`` (m/s), acceleration ``a`` (m/s^2); a triangle when the move is too short to reach ``v``."""
+    v = min(v, float(np.sqrt(a * length)))
+    t_acc = v / a
+    t_total = length / v + t_acc
+    if tau <= 0:
+        return 0.0, 0.0
+    if tau >= t_total:
+        return length, 0.0
+    if tau < t_acc:
+        return 0.5 * a * tau * tau, a * tau
+    if tau > t_total - t_acc:
+        r = t_total - tau
+        return length - 0.5 * a * r * r, a * r
+    return 0.5 * a * t_acc * t_acc + v * (tau - t_acc), v
+
+
+def _trapezoid_time(length: float, v: float, a: float) -> float:
+    v = min(v, float(np.sqrt(a * length)))
+    return length / v + v / a
+
+
 def _length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
@@ -112,6 +154,10 @@ class Mission:
             sl = m.slide
             self.dock, self.speed, self.force, self.dwell_s = sl.dock, sl.speed_m_s, sl.force_n, sl.dwell_s
             self.path_yz = np.array(sl.waypoints, dtype=float)
+        # The path is where the pen draws; the CoG reference runs the pen's offset above it.
+        self.cog_path = None if self.path_yz is None else self.path_yz - np.array([0.0, PEN_OFFSET_Z_M])
+        self._pieces = [] if self.cog_path is None else _corner_pieces(self.cog_path)
+        self._piece_s = [_trapezoid_time(_length(p), self.speed, PATH_ACCEL_M_S2) for p in self._pieces]
         if self.dock is not None and self.surface_x is None:
             raise ValueError("a contact mission needs world.wall or world.pipe_wall")
         # dock.via: waypoints flown before the hover and the approach, which then start from the last one
@@ -146,7 +192,7 @@ class Mission:
         a0 = self.approach_from
         pos = a0.copy()
         vel = np.zeros(3)
-        first = self.path_yz[0] if self.path_yz is not None else a0[1:]
+        first = self.cog_path[0] if self.cog_path is not None else a0[1:]
         tau = t_s - self.via_s - d.settle_s
         if self.via_pts is not None and t_s < self.via_s:
             pos, tangent = _polyline(self.via_pts, t_s * d.via_speed_m_s)
@@ -160,10 +206,11 @@ class Mission:
         elif tau >= self.approach_s:
             pos[0] = self.target_x
             pos[1:] = first
-            if self.path_yz is not None and t_s > self.path_t0:
-                yz, tangent = _polyline(self.path_yz, (t_s - self.path_t0) * self.speed)
+            if self.cog_path is not None and t_s > self.path_t0:
+                yz, v = self._on_path(t_s - self.path_t0)
                 pos[1:] = yz
-                vel[1:] = tangent * self.speed
+                vel[1:] = v
+
         force = self.force
         for t_from, f in d.force_schedule:
             if t_s >= t_from:
@@ -176,11 +223,21 @@ class Mission:
             return None
         return np.column_stack((np.full(len(self.path_yz), self.surface_x), self.path_yz))
 
+    def _on_path(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """CoG (y, z) and velocity ``tau`` s into the path: rest-to-rest between corners."""
+        for piece, dur in zip(self._pieces, self._piece_s, strict=True):
+            if tau <= dur:
+                s, speed = _trapezoid(_length(piece), self.speed, PATH_ACCEL_M_S2, tau)
+                p, tangent = _polyline(piece, s)
+                return p, tangent * speed
+            tau -= dur
+        return self._pieces[-1][-1].copy(), np.zeros(2)
+
     def path_end_s(self) -> float | None:
         """Sim time (s) at which the path is finished, or None without a path."""
         if self.path_yz is None:
             return None
-        return self.path_t0 + _length(self.path_yz) / self.speed
+        return self.path_t0 + float(sum(self._piece_s))
 
     def final_position(self) -> np.ndarray:
         """The reference position at the end of the run."""

@@ -4,7 +4,9 @@
      four motor actuators (N); their first-order lag and the attitude loop live in hil.plant. -->
 <mujoco model="aslquad">
   <compiler angle="radian"/>
-  <option timestep="0.001" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <!-- Elliptic friction cones: with pyramidal ones a pad sliding along the wall chatters (the touch
+       sensor read 0 N on ~5 % of steps in a slide test, 45 % in closed-loop scanning). -->
+  <option timestep="0.001" gravity="0 0 -9.81" integrator="implicitfast" cone="elliptic"/>
   <default>
     <geom contype="0" conaffinity="0" rgba="0.3 0.3 0.35 1"/>
     <default class="pad">
