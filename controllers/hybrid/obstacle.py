@@ -779,10 +779,22 @@ def explicit_probe(mpc: CoupledMPC, max_seconds: float = 120.0, box: int = 0) ->
     hi = np.array([face_x - 0.01, 1.0, 0.2, 2.0, g.center[1] + 1.0, 1.0, 0.2, 2.0, g.center[2] + 1.0, 1.0])
     lo = np.concatenate([lo, [face_x - 1.0, g.center[1] - 1.0, g.center[2] - 1.0]])
     hi = np.concatenate([hi, [face_x - 0.02, g.center[1] + 1.0, g.center[2] + 1.0]])
+    b, S = np.concatenate(rows_b), np.vstack(rows_S)
+    u_rows = np.abs(A).max(axis=1) > 1e-9  # rows on the parameter alone go to the parameter set
     p = MPQP(
-        mpc.Hqp, F, c, A, np.concatenate(rows_b), np.vstack(rows_S), np.zeros(A.shape[0], dtype=bool), lo, hi
+        mpc.Hqp,
+        F,
+        c,
+        A[u_rows],
+        b[u_rows],
+        S[u_rows],
+        np.zeros(int(u_rows.sum()), dtype=bool),
+        lo,
+        hi,
+        -S[~u_rows],
+        b[~u_rows],
     )
     sol = solve_mpqp(p, max_seconds=max_seconds, max_rounds=3, n_check=300)
     stats = dict(sol.stats)
-    stats.update({"d": float(p.d), "nu": float(nu), "m": float(A.shape[0])})
+    stats.update({"d": float(p.d), "nu": float(nu), "m": float(u_rows.sum())})
     return stats
