@@ -275,7 +275,7 @@ def _is_active(d: dict[str, Any]) -> bool | None:
 
 def _detail(d: dict[str, Any]) -> str:
     skip = {*_NAME_KEYS, "active", "state", "event", "t_s", "started_s", "ended_s"}
-    parts = []
+    parts: list[str] = []
     for k, v in d.items():
         if k in skip or v in (None, "") or isinstance(v, list):
             continue
