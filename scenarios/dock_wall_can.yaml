@@ -9,7 +9,7 @@ world:
 start: {pos: [0.5, 0.0, 1.0]}
 mission:
   dock: {approach_speed_m_s: 0.25, push_past_m: 0.05, settle_s: 1.0}
-controller: baseline
+controller: hybrid-online
 links:
   route: {tactile: can}
   can: {interface: udp_multicast, channel: "ff01::1:aeb1", port: 0}
