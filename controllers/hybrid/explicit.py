@@ -327,7 +327,7 @@ class Partition:
 class Table:
     """All partitions of one (subsystem, first mode), flattened for lookup.
 
-    Region r: rows Hc[ptr[r]:ptr[r+1]] zeta <= Kc[...]; u0 = F0[r] zeta + G0[r]; full U = FU[r] zeta + GU[r];
+    Region r: rows Hc[ptr[r]:ptr[r+1]] zeta <= Kc[...]; U = FU[r] zeta + GU[r] (u0 = row 0; files keep row 0 only);
     J_r = zeta'Qz[r] zeta + fz[r]'zeta + gz[r] + theta'Y[s]theta + y[s]'theta + y0[s], s = part[r].
     """
 
@@ -896,7 +896,7 @@ class ExplicitMPC:
             return sol
         t = self.tables[mode]
         zeta = t.Zv @ np.concatenate([x0, t.layout.vec(ref)])
-        U = t.FU[r] @ zeta + t.GU[r]
+        U = t.FU[r] @ zeta + t.GU[r]  # the shipped tables keep the first input only (U[0] = u0)
         qp = self.online._qps[si]
         theta = t.T.T @ (np.concatenate([x0, t.layout.vec(ref)]) - t.v_c)
         cost = t.region_cost(r, zeta, float(t.seq_costs(theta)[t.part[r]]))
@@ -907,7 +907,7 @@ class ExplicitMPC:
             sequence_index=si,
             sequence=qp.seq,
             U=U,
-            X=qp.predict(x0, U),
+            X=qp.predict(x0, U) if U.size == qp.N else np.full((qp.N + 1, qp.n), np.nan),
             solve_time=time.perf_counter() - t0,
             n_qp=0,
         )

@@ -115,6 +115,36 @@ def problem_fingerprint(specs: HybridSpecs, N: int) -> str:
     return h.hexdigest()
 
 
+def _pack(name: str, a: np.ndarray) -> np.ndarray:
+    """File form of a table field: only the first input of the U law (the full law is ~16 MB at N = 10),
+    the upper triangle of the symmetric Q_r, float32 bounding boxes rounded outwards (still containing)."""
+    if name in ("FU", "GU"):
+        return np.ascontiguousarray(a[:, :1])
+    if name == "Qz":
+        iu = np.triu_indices(a.shape[1])
+        return np.ascontiguousarray(a[:, iu[0], iu[1]])
+    if name == "bbox_lo":
+        return np.nextafter(a.astype(np.float32), np.float32(-np.inf))
+    if name == "bbox_hi":
+        return np.nextafter(a.astype(np.float32), np.float32(np.inf))
+    return a
+
+
+def _unpack(name: str, a: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_pack` (bounding boxes back to float64, Q_r symmetric)."""
+    if name == "Qz":
+        m = a.shape[1]
+        d = int(round((np.sqrt(8 * m + 1) - 1) / 2))
+        iu = np.triu_indices(d)
+        Q = np.zeros((a.shape[0], d, d))
+        Q[:, iu[0], iu[1]] = a
+        Q[:, iu[1], iu[0]] = a
+        return Q
+    if name in ("bbox_lo", "bbox_hi"):
+        return a.astype(np.float64)
+    return a
+
+
 def _spec_json(ts: TableSpec) -> dict[str, Any]:
     return {
         "subsystem": ts.subsystem,
@@ -188,7 +218,7 @@ def build_tables(
     arrays: dict[str, np.ndarray] = {}
     for key, (_, tab, _) in tables.items():
         for f in _FIELDS:
-            arrays[f"{key.replace('/', '_')}/{f}"] = np.asarray(getattr(tab, f))
+            arrays[f"{key.replace('/', '_')}/{f}"] = _pack(f, np.asarray(getattr(tab, f)))
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     data = buf.getvalue()
@@ -280,7 +310,7 @@ def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Ta
             key = ts.key.replace("/", "_")
             if f"{key}/ptr" not in npz:
                 continue
-            arr = {f: npz[f"{key}/{f}"] for f in _FIELDS}
+            arr: dict[str, Any] = {f: _unpack(f, npz[f"{key}/{f}"]) for f in _FIELDS}
             spec = getattr(specs, ts.subsystem)
             out[ts.subsystem][ts.mode] = Table(
                 spec=ts,
