@@ -154,6 +154,10 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         from controllers.hybrid.bench import bench_online
 
         result = bench_online(args.states, args.seed)
+        if args.verify:
+            from controllers.hybrid.bench_explicit import verify_explicit
+
+            result["verify"] = verify_explicit(args.verify, args.seed)
     else:
         sc = load_scenario(args.scenario)
         res = run(
@@ -219,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="runs")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
+    b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     for name in _COMMAND_MODULES:

@@ -24,6 +24,7 @@ checks:
   # No loss of contact while tracking the force (docking settles by ~8.5 s; its bounce is no_rebound's).
   - {type: contact_fraction, min: 1.0, from_s: 9.0}
   - {type: force_rmse, bound_n: 0.1, settle_s: 1.0}
-  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.5}
+  # Rule (11) from 1 s after the first touch: the impact transient is no_rebound's.
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 1.0}
   - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}
   - {type: deadline_misses, max: 0}
