@@ -89,7 +89,11 @@ class Estimator:
 
     # -- inputs --------------------------------------------------------------------------------
     def _finite(self, *arrays: object) -> bool:
-        ok = all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays)
+        # Plain math.isfinite over the few values of a frame: a numpy call per array cost more than the rest.
+        ok = all(
+            all(map(math.isfinite, a)) if isinstance(a, np.ndarray | list | tuple) else math.isfinite(a)  # type: ignore[arg-type]
+            for a in arrays
+        )
         if not ok:
             self.rejected += 1
         return ok
@@ -190,9 +194,7 @@ class Estimator:
         self.v += acc * dt
         F = np.array([[1.0, dt], [0.0, 1.0]])
         G = np.array([0.5 * dt * dt, dt])
-        Qd = np.outer(G, G) * self.qa
-        for i in range(3):
-            self.P[i] = F @ self.P[i] @ F.T + Qd
+        self.P = F @ self.P @ F.T + np.outer(G, G) * self.qa  # all three axes at once
         self._clamp_to_surface()
 
     def _clamp_to_surface(self, reset: bool = False) -> None:

@@ -154,6 +154,8 @@ class FaultEngine:
         self.runner.log("info", f"fault {f.record.name} ended ({reason}): {counters}")
 
     def _step(self, runner: Runner) -> None:
+        if not self.slots:
+            return  # the hot path of a run without faults: one call, nothing else
         t = runner.plant.t_us
         ctx = StepContext(runner, t)
         if self._has_world:

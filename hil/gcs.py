@@ -103,6 +103,8 @@ class GroundStation:
     # -- hooks ---------------------------------------------------------------------------------------
     def _step(self, runner: Runner) -> None:
         t = runner.plant.t_us
+        if t % POLL_PERIOD_US and not self.max_rtf and self._wall0 is not None:
+            return  # nothing is due on this physics step
         if self._wall0 is None:
             self._begin(runner)
         if t % POLL_PERIOD_US == 0:
