@@ -35,6 +35,7 @@ import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.linalg import block_diag
 
 from controllers.base import Reference
 from controllers.hybrid.automaton import Edge, Mode
@@ -208,8 +209,8 @@ class _SequenceQP:
         term = spec.modes[self.last].terminal
         blocks_w.append(np.eye(n))
         blocks_q.append(term.P)
-        Wz = _block_diag(blocks_w)
-        self.Qbar = _block_diag(blocks_q)
+        Wz = block_diag(*blocks_w)
+        self.Qbar = block_diag(*blocks_q)
         self.Rvec = np.array([spec.modes[m].R for m in seq])
         M = Wz @ Su
         self.E = Wz @ Sx
@@ -338,16 +339,6 @@ class _SequenceQP:
         return (self.Sx @ x0 + self.Su @ U + self.sc).reshape(self.N + 1, self.n)
 
 
-def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
-    r = sum(b.shape[0] for b in blocks)
-    c = sum(b.shape[1] for b in blocks)
-    out = np.zeros((r, c))
-    i = j = 0
-    for b in blocks:
-        out[i : i + b.shape[0], j : j + b.shape[1]] = b
-        i += b.shape[0]
-        j += b.shape[1]
-    return out
 
 
 def _split_equalities(

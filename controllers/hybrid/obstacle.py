@@ -55,6 +55,7 @@ from typing import Any
 
 import daqp
 import numpy as np
+from scipy.linalg import block_diag
 
 from controllers.base import ControlInput, Controller, ControlOutput
 from controllers.hybrid.automaton import Mode
@@ -177,16 +178,6 @@ class CoupledSolution:
     brake_relaxed: bool = False  # the braking constraint had to be dropped (plain (14) solved)
 
 
-def _blkdiag(*blocks: np.ndarray) -> np.ndarray:
-    r = sum(b.shape[0] for b in blocks)
-    c = sum(b.shape[1] for b in blocks)
-    out = np.zeros((r, c))
-    i = j = 0
-    for b in blocks:
-        out[i : i + b.shape[0], j : j + b.shape[1]] = b
-        i += b.shape[0]
-        j += b.shape[1]
-    return out
 
 
 class CoupledMPC:
@@ -244,10 +235,10 @@ class CoupledMPC:
         self.Sx, self.Su, self.sc = Sx, Su, sc
         # cost: the three FF objectives, stage k = 0..N-1 and terminal e_N' P e_N
         ff = {name: getattr(specs, name).modes[Mode.FF] for name in SLICES}
-        Q = _blkdiag(ff["lon"].Qy[:4, :4], ff["lat"].Qy, ff["alt"].Qy)
-        P = _blkdiag(ff["lon"].terminal.P, ff["lat"].terminal.P, ff["alt"].terminal.P)
+        Q = block_diag(ff["lon"].Qy[:4, :4], ff["lat"].Qy, ff["alt"].Qy)
+        P = block_diag(ff["lon"].terminal.P, ff["lat"].terminal.P, ff["alt"].terminal.P)
         self.Rdiag = np.tile([ff["lon"].R, ff["lat"].R, ff["alt"].R], N)
-        W = _blkdiag(*([Q] * N + [P]))
+        W = block_diag(*([Q] * N + [P]))
         self.W = W
         self.Hqp = 2.0 * (Su.T @ W @ Su + np.diag(self.Rdiag))
         self.Hqp = 0.5 * (self.Hqp + self.Hqp.T)
