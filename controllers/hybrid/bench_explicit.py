@@ -137,13 +137,122 @@ def bench_explicit(
             per[sub] = {**_stats(times), "in_domain": float(hits)}
         per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
         res["explicit"][method] = per
+    res["explicit"]["indexed_random"] = res["explicit"]["indexed"]
     ind = res["explicit"]["indexed"]["total_median_us"]
     for solver in SOLVERS:
         res[f"ratio_vs_{solver}"] = ind / res["online"][solver]["total_median_us"]
     res["indexed_below_fastest_online"] = bool(
         ind < min(res["online"][s]["total_median_us"] for s in SOLVERS)
     )
+    cl = bench_closed_loop(specs, tables, mpcs, model, table_path)
+    res["closed_loop"] = cl
+    res["explicit"]["indexed_closed_loop"] = cl["explicit"]["indexed"]
+    for solver in SOLVERS:
+        res[f"ratio_vs_{solver}_closed_loop"] = cl[f"ratio_vs_{solver}"]
     return res
+
+
+Call = tuple[Mode, np.ndarray, MPCReference, int | None]
+
+
+def closed_loop_calls(
+    model: VehicleModel, table_path: str | Path | None, steps: int = 800
+) -> dict[str, list[Call]]:
+    """The (x0, mode, mref, sequence) each subsystem's MPC gets in a simulated docking: hybrid-explicit
+    in closed loop with its own PWA prediction model (start 1 m off the wall, approach reference 0.25
+    m/s, contact when x reaches 0, 0.5 N asked in contact; lateral and vertical offsets of 5 cm)."""
+    from controllers.base import ControlInput, Reference
+    from controllers.hybrid.explicit import HybridExplicit
+
+    ctrl = HybridExplicit(model, table_path=None if table_path is None else str(table_path))
+    calls: dict[str, list[Call]] = {s: [] for s in SUBSYSTEMS}
+    for sub in SUBSYSTEMS:
+        ex = ctrl.explicit[sub]
+        orig = ex.solve
+
+        def rec(x0: Any, mode: Any, ref: Any, seq: Any = None, _s: str = sub, _o: Any = orig) -> Any:
+            calls[_s].append((Mode(mode), np.array(x0, dtype=float), ref, seq))
+            return _o(x0, mode, ref, seq)
+
+        ex.solve = rec  # type: ignore[method-assign, assignment]
+    pwa = {s: getattr(ctrl.specs, s).pwa for s in SUBSYSTEMS}
+    x = {
+        "lon": np.array([-1.0, 0.0, 0.0, 0.0]),
+        "lat": np.array([0.05, 0.0, 0.0, 0.0]),
+        "alt": np.array([-0.95, 0.0]),
+    }
+    ref = Reference(x=0.05, y=0.0, z=-1.0, vx=0.25, force=0.5)
+    prev = Mode.FF
+    for k in range(steps):
+        inp = ControlInput(
+            t=k * model.Ts,
+            x_lon=x["lon"],
+            x_lat=x["lat"],
+            x_alt=x["alt"],
+            psi=0.0,
+            contact=bool(x["lon"][0] >= 0.0),
+            ref=ref,
+        )
+        out = ctrl.step(inp)
+        mode = ctrl.mode
+        u = {"lon": out.internals["theta_r"], "lat": out.internals["phi_r"], "alt": out.internals["T_r"]}
+        for s in SUBSYSTEMS:
+            m = mode if s == "lon" else (Mode.PI if mode is Mode.PI else Mode.FF)
+            x[s] = pwa[s].step(m, x[s], float(u[s]), prev)
+        if mode is Mode.PI:
+            x["lon"][0] = max(float(x["lon"][0]), 0.0)
+        prev = mode
+    return calls
+
+
+def bench_closed_loop(
+    specs: Any,
+    tables: dict[str, dict[Mode, Table]],
+    mpcs: dict[str, HybridMPC],
+    model: VehicleModel,
+    table_path: str | Path | None = None,
+) -> dict[str, Any]:
+    """Per-step times along a simulated closed-loop docking (:func:`closed_loop_calls`), in order (the
+    warm start sees consecutive states): online solvers and the indexed law on the same calls; the
+    indexed law is checked against the cold (no warm start) lookup on every call."""
+    calls = closed_loop_calls(model, table_path)
+    out: dict[str, Any] = {"steps": len(calls["lon"]), "online": {}, "explicit": {}}
+    for solver in SOLVERS:
+        per: dict[str, Any] = {}
+        for sub in SUBSYSTEMS:
+            mpc = HybridMPC(getattr(specs, sub), solver)
+            times = []
+            for mode, x0, mref, si in calls[sub]:
+                t0 = time.perf_counter()
+                mpc.solve(x0, mode, mref, si)
+                times.append(time.perf_counter() - t0)
+            per[sub] = _stats(times)
+        per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
+        out["online"][solver] = per
+    per = {}
+    differ = 0
+    for sub in SUBSYSTEMS:
+        ex = ExplicitMPC(mpcs[sub], tables[sub], "indexed")
+        cold = ExplicitMPC(mpcs[sub], tables[sub], "indexed", warm_start=False)
+        times, hits = [], 0
+        for mode, x0, mref, si in calls[sub]:
+            t0 = time.perf_counter()
+            u, ok, _, _ = ex.law(x0, mode, mref, si)
+            times.append(time.perf_counter() - t0)
+            uc, okc, _, _ = cold.law(x0, mode, mref, si)
+            differ += int(ok != okc or (ok and abs(u - uc) > 1e-9))
+            hits += int(ok)
+            ex.u_prev = cold.u_prev = u
+        per[sub] = {**_stats(times), "in_domain": float(hits), "partial_online": float(ex.n_partial_online)}
+    per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
+    per["warm_vs_cold_differ"] = differ
+    out["explicit"]["indexed"] = per
+    for solver in SOLVERS:
+        out[f"ratio_vs_{solver}"] = per["total_median_us"] / out["online"][solver]["total_median_us"]
+    out["indexed_below_fastest_online"] = bool(
+        per["total_median_us"] < min(out["online"][s]["total_median_us"] for s in SOLVERS)
+    )
+    return out
 
 
 def verify_explicit(

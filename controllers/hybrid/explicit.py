@@ -54,6 +54,9 @@ from controllers.model import VehicleModel
 SUBSYSTEMS = ("lon", "lat", "alt")
 TIE_TOL = 1e-9  # relative cost tie tolerance, the same as HybridMPC.solve
 INSIDE_TOL = 1e-8  # region membership tolerance on H^r zeta <= K^r (unit rows, zeta units)
+WARM_MARGIN = 1e-7  # a warm-start hit must be this deep inside its region (no neighbour within INSIDE_TOL)
+WARM_GLOBAL = 3  # this many partitions missed by the warm start: search them through the whole-table tree
+N_SCREEN = 2  # screening rows per candidate region and k-d leaf (the rows rejecting most of the leaf cell)
 MANIFOLD_TOL = 1e-6  # max |v - v_c - T theta| (relative) for a reference to be on the table's manifold
 
 
@@ -354,8 +357,7 @@ class Table:
     u_max: float
     R_p: float
     complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
-    _index: _KDIndex | None = None
-    _part_index: dict[int, _KDIndex] = field(default_factory=dict)
+    _fast: _FastIndex | None = None
     last_hits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
@@ -382,58 +384,91 @@ class Table:
         return float(zeta @ self.Qz[r] @ zeta + self.fz[r] @ zeta + self.gz[r] + seq_cost)
 
     # --- lookups ---------------------------------------------------------------------------------------
-    def index(self) -> _KDIndex:
-        """The k-d index (built on first use)."""
-        if self._index is None:
-            self._index = _KDIndex(self)
-        return self._index
+    def fast(self) -> _FastIndex:
+        """Padded region arrays, per-partition and whole-table k-d trees with screening rows (lazy)."""
+        if self._fast is None:
+            self._fast = _FastIndex(self)
+        return self._fast
 
-    def lookup_partition(self, zeta: np.ndarray, part: int, u_prev: float) -> tuple[float, bool, int]:
-        """One partition (its own k-d tree; regions do not overlap but on boundaries, where laws agree)."""
-        ix = self._part_index.get(part)
-        if ix is None:
-            ix = self._part_index[part] = _KDIndex(self, np.flatnonzero(self.part == part))
-        cand = ix.candidates(zeta)
-        if cand.size == 0:
-            self.last_hits = cand
-            return u_prev, False, -1
-        viol = self.Hc[ix.row_sel(cand)] @ zeta - self.Kc[ix.row_sel(cand)]
-        hit = cand[np.maximum.reduceat(viol, ix.offsets(cand)) <= INSIDE_TOL]
+    def new_warm(self) -> np.ndarray:
+        """A warm-start state for :meth:`lookup` / :meth:`lookup_partition`: no region per partition."""
+        return np.full(self.seq_index.size, -1, dtype=np.int64)
+
+    def lookup_partition(
+        self,
+        zeta: np.ndarray,
+        part: int,
+        u_prev: float,
+        theta: np.ndarray | None = None,
+        warm: np.ndarray | None = None,
+    ) -> tuple[float, bool, int]:
+        """Algorithm 1 restricted to one partition, through its own k-d tree (same input as the loop).
+
+        ``warm`` (from :meth:`new_warm`, updated in place) holds the region that contained the previous
+        state: if the state is inside it by more than WARM_MARGIN, it is the partition's only region there
+        (regions of one partition do not overlap), else the partition is searched.
+        """
+        fx = self.fast()
+        if warm is not None:
+            r = int(warm[part])
+            if r >= 0 and float((fx.Hp[r] @ zeta - fx.Kp[r]).max()) <= -WARM_MARGIN:
+                self.last_hits = fx.one[r]
+                return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
+        hit = fx.search_warm(zeta, np.array([part]), warm)
         self.last_hits = hit
         if hit.size == 0:
             return u_prev, False, -1
-        r = int(hit[0])
-        return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
+        if hit.size == 1:
+            r = int(hit[0])
+            return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
+        th = np.zeros(self.T.shape[1]) if theta is None else theta
+        return self._choose(hit, zeta, th, u_prev)
 
     def lookup(
-        self, zeta: np.ndarray, theta: np.ndarray, u_prev: float, part_mask: np.ndarray | None = None
+        self,
+        zeta: np.ndarray,
+        theta: np.ndarray,
+        u_prev: float,
+        part_mask: np.ndarray | None = None,
+        warm: np.ndarray | None = None,
     ) -> tuple[float, bool, int]:
-        """Indexed Algorithm 1: (u0, in_domain, region) — same result as ``table_traversal``."""
-        cand = self.index().candidates(zeta)
-        if part_mask is not None:
-            cand = cand[part_mask[self.part[cand]]]
-        if cand.size == 0:
-            self.last_hits = cand
-            return u_prev, False, -1
-        ix = self.index()
-        rows = ix.row_sel(cand)
-        viol = self.Hc[rows] @ zeta - self.Kc[rows]
-        vmax = np.maximum.reduceat(viol, ix.offsets(cand))
-        hit = cand[vmax <= INSIDE_TOL]
+        """Indexed Algorithm 1: (u0, in_domain, region) — same result as ``table_traversal``.
+
+        Each partition is located on its own (warm region first, see :meth:`lookup_partition`), or all
+        missed partitions at once through the whole-table tree when WARM_GLOBAL or more missed; then the
+        hits go through Algorithm 1's comparison.
+        """
+        fx = self.fast()
+        parts = fx.all_parts if part_mask is None else np.flatnonzero(part_mask)
+        hit = fx.search_warm(zeta, parts, warm)
         self.last_hits = hit
         if hit.size == 0:
             return u_prev, False, -1
         if hit.size == 1 and part_mask is not None:
             r = int(hit[0])
             return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
+        return self._choose(hit, zeta, theta, u_prev)
+
+    def _choose(
+        self, hit: np.ndarray, zeta: np.ndarray, theta: np.ndarray, u_prev: float
+    ) -> tuple[float, bool, int]:
+        """Algorithm 1's comparison over ``hit`` (sorted region ids); a clear minimum is taken directly."""
         sc = self.seq_costs(theta)
         us = self.FU[hit, 0] @ zeta + self.GU[hit, 0]
         Js = (
-            np.einsum("i,rij,j->r", zeta, self.Qz[hit], zeta)
+            np.einsum("rj,j->r", np.einsum("i,rij->rj", zeta, self.Qz[hit]), zeta)
             + self.fz[hit] @ zeta
             + self.gz[hit]
             + sc[self.part[hit]]
         )
+        if hit.size > 1:
+            o = np.argpartition(Js, 1)[:2]
+            j0, j1 = (int(o[0]), int(o[1])) if Js[o[0]] <= Js[o[1]] else (int(o[1]), int(o[0]))
+            a, b = float(Js[j0]), float(Js[j1])
+            # gap above both tie tolerances: the loop takes j0 whatever the order (it replaces any J_min
+            # >= b on meeting j0, and nothing after is within a tie of a)
+            if b - a > 2.0 * TIE_TOL * (2.0 + abs(a) + abs(b)):
+                return _clip(float(us[j0]), self.u_max), True, int(hit[j0])
         return _select(hit, us, Js, u_prev, self.u_max, self.R_p)
 
 
@@ -494,10 +529,18 @@ def table_traversal(
 
 
 class _KDIndex:
-    """Axis-aligned k-d tree over the regions' bounding boxes; leaves list candidate regions."""
+    """Axis-aligned k-d tree over the regions' bounding boxes; each leaf lists its candidate regions and
+    keeps, per candidate, the N_SCREEN rows that reject most of the leaf's cell (sampled), stacked."""
 
     def __init__(
-        self, table: Table, ids: np.ndarray | None = None, leaf_size: int = 12, max_depth: int = 40
+        self,
+        table: Table,
+        Hp: np.ndarray,
+        Kp: np.ndarray,
+        ids: np.ndarray | None = None,
+        leaf_size: int = 12,
+        max_depth: int = 40,
+        n_sample: int = 24,
     ) -> None:
         lo, hi = table.bbox_lo, table.bbox_hi
         d = lo.shape[1]
@@ -507,7 +550,7 @@ class _KDIndex:
         self.right: list[int] = []
         self.leaf: list[int] = []  # node -> leaf number or -1
         self.leaves: list[np.ndarray] = []
-        self._ptr = table.ptr
+        cells: list[tuple[np.ndarray, np.ndarray]] = []
         box_lo = np.array(table.spec.lo, float)
         box_hi = np.array(table.spec.hi, float)
         scale = np.maximum(box_hi - box_lo, 1e-12)
@@ -534,6 +577,7 @@ class _KDIndex:
             if best is None:
                 self.leaf[node] = len(self.leaves)
                 self.leaves.append(np.sort(ids))
+                cells.append((clo, chi))
                 return node
             _, k, t, li, ri = best
             self.dim[node] = k
@@ -547,44 +591,126 @@ class _KDIndex:
             return node
 
         build(np.arange(table.n_regions) if ids is None else ids, box_lo.copy(), box_hi.copy(), 0)
-        # per leaf: concatenated row indices and reduceat offsets
-        self._rows: list[np.ndarray] = []
-        self._offs: list[np.ndarray] = []
-        ptr = table.ptr
-        for ids in self.leaves:
-            cnt = ptr[ids + 1] - ptr[ids]
-            self._rows.append(
-                np.concatenate([np.arange(ptr[i], ptr[i + 1]) for i in ids]) if ids.size else np.zeros(0, int)
-            )
-            self._offs.append(
-                np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.intp)
-                if ids.size
-                else np.zeros(0, np.intp)
-            )
-        self._last: int = -1
+        # screening rows: per leaf and candidate, greedily the rows violated at most sample points of the
+        # leaf's cell (only a filter: survivors get the full test, so the choice never changes a result)
+        rng = np.random.default_rng(0)
+        ns = min(N_SCREEN, Hp.shape[1])
+        self.scr_H: list[np.ndarray] = []
+        self.scr_K: list[np.ndarray] = []
+        for ids_l, (clo, chi) in zip(self.leaves, cells, strict=True):
+            P = rng.uniform(clo, chi, size=(n_sample, d))
+            sh = np.zeros((ids_l.size, ns, d))
+            sk = np.zeros((ids_l.size, ns))
+            for a in range(0, ids_l.size, 256):
+                blk = ids_l[a : a + 256]
+                V = np.einsum("crd,md->crm", Hp[blk], P) - Kp[blk][:, :, None] > INSIDE_TOL  # (c, R, m)
+                alive = np.ones((blk.size, n_sample), dtype=bool)
+                ar = np.arange(blk.size)
+                for j in range(ns):
+                    cnt = np.einsum("crm,cm->cr", V.astype(np.int32), alive.astype(np.int32))
+                    best_r = np.argmax(cnt, axis=1)
+                    sh[a : a + blk.size, j] = Hp[blk, best_r]
+                    sk[a : a + blk.size, j] = Kp[blk, best_r]
+                    alive &= ~V[ar, best_r]
+            self.scr_H.append(np.ascontiguousarray(sh.reshape(-1, d)))
+            self.scr_K.append(sk.reshape(-1))
+        self.ns = ns
 
-    def candidates(self, zeta: np.ndarray) -> np.ndarray:
-        """Candidate regions for zeta (those whose bounding box may contain it)."""
+    def leaf_of(self, zeta: np.ndarray) -> int:
+        """Number of the leaf whose cell holds zeta."""
         z = zeta.tolist()
         node = 0
         dim, thr, left, right, leaf = self.dim, self.thr, self.left, self.right, self.leaf
         while leaf[node] < 0:
             node = left[node] if z[dim[node]] <= thr[node] else right[node]
-        self._last = leaf[node]
-        return self.leaves[self._last]
+        return leaf[node]
 
-    def row_sel(self, cand: np.ndarray) -> np.ndarray:
-        """Row indices of ``cand`` (fast path when cand is the last leaf)."""
-        if self._last >= 0 and cand is self.leaves[self._last]:
-            return self._rows[self._last]
-        return np.concatenate([np.arange(self._ptr[i], self._ptr[i + 1]) for i in cand])
+    def candidates(self, zeta: np.ndarray) -> np.ndarray:
+        """Candidate regions for zeta (those whose bounding box may contain it)."""
+        return self.leaves[self.leaf_of(zeta)]
 
-    def offsets(self, cand: np.ndarray) -> np.ndarray:
-        """reduceat offsets of ``cand``'s rows."""
-        if self._last >= 0 and cand is self.leaves[self._last]:
-            return self._offs[self._last]
-        cnt = self._ptr[cand + 1] - self._ptr[cand]
-        return np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.intp)
+    def screened(self, zeta: np.ndarray) -> np.ndarray:
+        """The leaf's candidates that pass their screening rows at zeta (a superset of the hits)."""
+        lf = self.leaf_of(zeta)
+        ids = self.leaves[lf]
+        if ids.size == 0:
+            return ids
+        v = (self.scr_H[lf] @ zeta - self.scr_K[lf]).reshape(ids.size, self.ns)
+        return ids[v.max(axis=1) <= INSIDE_TOL]
+
+
+class _FastIndex:
+    """Point location for one table: padded H/K per region, one k-d tree per partition and one over all."""
+
+    def __init__(self, table: Table) -> None:
+        cnt = np.diff(table.ptr)
+        n, d = table.n_regions, table.Hc.shape[1]
+        R = int(cnt.max()) if n else 1
+        Hp = np.zeros((n, R, d))
+        Kp = np.zeros((n, R))  # padding rows 0 <= 0 hold everywhere
+        row_in = np.arange(table.Hc.shape[0]) - np.repeat(table.ptr[:-1], cnt)
+        reg_of = np.repeat(np.arange(n), cnt)
+        Hp[reg_of, row_in] = table.Hc
+        Kp[reg_of, row_in] = table.Kc
+        self.Hp, self.Kp = Hp, Kp
+        self.part = table.part
+        self.all_parts = np.arange(table.seq_index.size)
+        self.one = np.arange(n, dtype=np.int64)[:, None]  # one[r]: the id array [r] without allocation
+        self._table = table
+        self._part_tree: dict[int, _KDIndex] = {}
+        self._global: _KDIndex | None = None
+
+    def part_tree(self, p: int) -> _KDIndex:
+        """k-d tree of partition p (built on first use)."""
+        t = self._part_tree.get(p)
+        if t is None:
+            t = self._part_tree[p] = _KDIndex(self._table, self.Hp, self.Kp, np.flatnonzero(self.part == p))
+        return t
+
+    def global_tree(self) -> _KDIndex:
+        """k-d tree over every region of the table (built on first use)."""
+        if self._global is None:
+            self._global = _KDIndex(self._table, self.Hp, self.Kp)
+        return self._global
+
+    def exact(self, cand: np.ndarray, zeta: np.ndarray) -> np.ndarray:
+        """The regions of ``cand`` whose H zeta <= K + INSIDE_TOL holds."""
+        if cand.size == 0:
+            return cand
+        v = self.Hp[cand] @ zeta - self.Kp[cand]
+        return cand[v.max(axis=1) <= INSIDE_TOL]
+
+    def search_warm(self, zeta: np.ndarray, parts: np.ndarray, warm: np.ndarray | None) -> np.ndarray:
+        """Sorted ids of every region of ``parts`` holding zeta; ``warm`` (per partition) updated."""
+        if warm is None:
+            missed = parts
+            found = np.zeros(0, dtype=np.int64)
+        else:
+            w = warm[parts]
+            ok = w >= 0
+            found = np.zeros(0, dtype=np.int64)
+            if np.any(ok):
+                wi = w[ok]
+                deep = (self.Hp[wi] @ zeta - self.Kp[wi]).max(axis=1) <= -WARM_MARGIN
+                found = wi[deep]
+                missed = np.concatenate([parts[~ok], parts[ok][~deep]])
+            else:
+                missed = parts
+        if missed.size == 0:
+            return np.sort(found)
+        if missed.size >= WARM_GLOBAL and missed.size > 1:
+            cand = self.global_tree().screened(zeta)
+            if missed.size < parts.size or parts.size < self.all_parts.size:
+                sel = np.zeros(self.all_parts.size, dtype=bool)
+                sel[missed] = True
+                cand = cand[sel[self.part[cand]]]
+            hit = self.exact(cand, zeta)
+        else:
+            hs = [self.exact(self.part_tree(int(p)).screened(zeta), zeta) for p in missed]
+            hit = hs[0] if len(hs) == 1 else np.concatenate(hs)
+        if warm is not None and hit.size:
+            warm[self.part[hit]] = hit  # one of the hits per partition (any is a region holding zeta)
+        return np.sort(np.concatenate([found, hit])) if found.size else np.sort(hit)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -803,7 +929,9 @@ class ExplicitMPC:
     ``method`` 'indexed' (k-d index) or 'sequential' (Algorithm 1 loop).
     """
 
-    def __init__(self, online: HybridMPC, tables: dict[Mode, Table], method: str = "indexed") -> None:
+    def __init__(
+        self, online: HybridMPC, tables: dict[Mode, Table], method: str = "indexed", warm_start: bool = True
+    ) -> None:
         if method not in ("indexed", "sequential"):
             raise ValueError(f"unknown lookup method {method!r}")
         self.online = online
@@ -811,6 +939,7 @@ class ExplicitMPC:
         self.sequences = online.sequences
         self.tables = tables
         self.method = method
+        self.warm_start = warm_start
         self.u_prev = 0.0
         self.n_out_of_domain = 0
         self.n_partial_online = 0  # steps where a truncated partition's sequence was solved online
@@ -818,6 +947,7 @@ class ExplicitMPC:
         self.last_region = -1
         self._masks: dict[tuple[Mode, int], np.ndarray] = {}
         self._parts: dict[tuple[Mode, int], int] = {}
+        self._warm: dict[Mode, np.ndarray] = {}
         self._all_complete = {m: t.complete is None or bool(np.all(t.complete)) for m, t in tables.items()}
         for m, t in tables.items():
             for j, si in enumerate(t.seq_index):
@@ -825,6 +955,15 @@ class ExplicitMPC:
                 mask = np.zeros(t.seq_index.size, dtype=bool)
                 mask[j] = True
                 self._masks[(m, int(si))] = mask
+
+    def _warm_of(self, mode: Mode) -> np.ndarray | None:
+        """Warm-start state of the table of ``mode`` (None when warm start is off)."""
+        if not self.warm_start:
+            return None
+        w = self._warm.get(mode)
+        if w is None:
+            w = self._warm[mode] = self.tables[mode].new_warm()
+        return w
 
     def law(
         self, x0: np.ndarray, mode: Mode, ref: MPCReference, sequence_index: int | None = None
@@ -843,9 +982,10 @@ class ExplicitMPC:
             if mask is None:
                 return self.u_prev, False, -1, -1
         if self.method == "indexed" and mask is not None:
-            u, ok, r = t.lookup_partition(zeta, self._parts[(mode, sequence_index)], self.u_prev)  # type: ignore[index]
+            part = self._parts[(mode, sequence_index)]  # type: ignore[index]
+            u, ok, r = t.lookup_partition(zeta, part, self.u_prev, theta, self._warm_of(mode))
         elif self.method == "indexed":
-            u, ok, r = t.lookup(zeta, theta, self.u_prev, mask)
+            u, ok, r = t.lookup(zeta, theta, self.u_prev, None, self._warm_of(mode))
         else:
             u, ok, r = table_traversal(t, zeta, theta, self.u_prev, mask)
         if not self._all_complete[mode] and t.complete is not None:
