@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import select
 import socket
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,6 +17,109 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 LOOPBACK = "127.0.0.1"
 _MAX_DATAGRAM = 8192
+
+# -- fast path of the receive side -------------------------------------------------------------------
+# pymavlink parses byte by byte in Python (~25 us a frame). The messages of the link are decoded here
+# instead, with the same CRC-extra check and into the same pymavlink message objects (same attributes,
+# header, msgbuf, payload, crc). A datagram is taken on the fast path only when every frame in it is a
+# well-formed, unsigned MAVLink 2 frame of one of these ids with a good CRC; anything else (garbage, a
+# bad CRC, a truncated frame, another id, signing) goes through pymavlink exactly as before, so bad
+# frames are reported and counted as they always were.
+_FAST_TYPES = (
+    mavlink2.MAVLink_heartbeat_message,
+    mavlink2.MAVLink_attitude_quaternion_message,
+    mavlink2.MAVLink_highres_imu_message,
+    mavlink2.MAVLink_att_pos_mocap_message,
+    mavlink2.MAVLink_named_value_float_message,
+    mavlink2.MAVLink_set_position_target_local_ned_message,
+    mavlink2.MAVLink_system_time_message,
+    mavlink2.MAVLink_debug_float_array_message,
+    mavlink2.MAVLink_set_attitude_target_message,
+)
+_crc16 = mavlink2.mcrf4xx  # fastcrc's CRC-16/MCRF4XX, or None (then pymavlink does everything)
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+
+class _FastSpec:
+    """How to turn the payload of one message id into the arguments of its pymavlink class."""
+
+    __slots__ = ("cls", "crc_extra", "size", "unpack", "fields", "slices", "strings", "template")
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.crc_extra = bytes([cls.crc_extra])
+        self.size = cls.unpacker.size
+        self.unpack = cls.unpacker.unpack
+        self.fields = tuple(cls.fieldnames)
+        lengths = cls.lengths
+        # as MAVLink.decode: field i is wire position orders[i]; arrays (not char arrays) become lists
+        chars = {i for i, t in enumerate(cls.fieldtypes) if t == "char"}
+        slices: list[tuple[int, int]] = []
+        for i, order in enumerate(cls.orders):
+            tip = sum(lengths[:order])
+            n = lengths[order]
+            slices.append((tip, 0 if n == 1 or i in chars else n))
+        self.slices = tuple(slices)
+        self.strings = tuple(i for i in range(len(slices)) if i in chars)
+        probe = cls.__new__(cls)
+        mavlink2.MAVLink_message.__init__(probe, cls.id, cls.msgname)
+        probe._fieldnames = cls.fieldnames
+        probe._instance_field = cls.instance_field
+        probe._instance_offset = cls.instance_offset
+        self.template = dict(probe.__dict__)
+
+
+_FAST = {cls.id: _FastSpec(cls) for cls in _FAST_TYPES} if _crc16 is not None else {}
+
+
+def _fast_decode(data: bytes) -> list[Any] | None:
+    """The messages of ``data`` when all of its frames qualify for the fast path, else None."""
+    out: list[Any] = []
+    n = len(data)
+    i = 0
+    header = _HEADER.unpack_from
+    new_header = mavlink2.MAVLink_header
+    crc16 = _crc16
+    while i < n:
+        if n - i < 12:
+            return None
+        magic, mlen, incompat, compat, seq, sysid, compid, idlow, idhigh = header(data, i)
+        if magic != 0xFD or incompat != 0:
+            return None
+        end = i + 12 + mlen
+        if end > n:
+            return None
+        msg_id = idlow | (idhigh << 16)
+        spec = _FAST.get(msg_id)
+        if spec is None or mlen > spec.size:
+            return None
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if crc16(spec.crc_extra, crc16(data[i + 1 : end - 2], 0xFFFF)) != crc:
+            return None
+        payload = data[i + 10 : end - 2]
+        if mlen < spec.size:
+            payload += bytes(spec.size - mlen)
+        t = spec.unpack(payload)
+        args: list[Any] = [t[tip] if k == 0 else list(t[tip : tip + k]) for tip, k in spec.slices]
+        if spec.strings:
+            # char fields: the class's own initialiser (it keeps the raw bytes and decodes the text)
+            for j in spec.strings:
+                args[j] = args[j].rstrip(b"\x00")
+            m = spec.cls(*args)
+            d = m.__dict__
+        else:
+            d = dict(spec.template)
+            d.update(zip(spec.fields, args, strict=True))
+            m = spec.cls.__new__(spec.cls)
+            m.__dict__ = d
+        msgbuf = bytearray(data[i:end])
+        d["_msgbuf"] = msgbuf
+        d["_payload"] = msgbuf[6:-2]
+        d["_crc"] = crc
+        d["_header"] = new_header(msg_id, incompat, compat, mlen, seq, sysid, compid)
+        out.append(m)
+        i = end
+    return out
 
 
 @dataclass
@@ -141,6 +245,10 @@ class MavlinkEndpoint:
         return out
 
     def _parse(self, data: bytes) -> list[Received]:
+        fast = _fast_decode(data)
+        if fast is not None:
+            self.stats.rx_messages += len(fast)
+            return [Received(bytes(m._msgbuf), m) for m in fast]
         out: list[Received] = []
         try:
             msgs = self.mav.parse_buffer(data) or []
