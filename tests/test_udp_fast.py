@@ -110,3 +110,23 @@ def test_bad_datagrams_take_the_pymavlink_path(where: str) -> None:
     finally:
         ep.close()
         ref_ep.close()
+
+
+def test_fast_encoder_frames_are_pymavlinks() -> None:
+    """Every fast-encoded frame has pymavlink's bytes, and pymavlink decodes it to the same fields."""
+    fast_ep = MavlinkEndpoint(7, 191)
+    mav = mavlink2.MAVLink(None, srcSystem=7, srcComponent=191)
+    try:
+        for k in range(300):  # wraps the sequence number
+            for m in _sample_messages():
+                got = fast_ep.pack(m)
+                assert type(m) in udp._ENCODERS
+                want = m.pack(mav)
+                mav.seq = (mav.seq + 1) % 256
+                assert got == want, (k, m.get_type())
+                (dec,) = _pymavlink_decode(got)
+                (ref,) = _pymavlink_decode(want)
+                assert _nan_safe(_state(dec)) == _nan_safe(_state(ref))
+                assert (dec.get_srcSystem(), dec.get_srcComponent()) == (7, 191)
+    finally:
+        fast_ep.close()

@@ -72,6 +72,26 @@ class _FastSpec:
 _FAST = {cls.id: _FastSpec(cls) for cls in _FAST_TYPES} if _crc16 is not None else {}
 
 
+def _payload_encoder(cls: Any, sample: Any) -> Any:
+    """A function msg -> payload bytes (full length, as the class's ``pack``) for ``cls``."""
+    args = []
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+        if types[name] == "char":
+            raw = f"_{name}_raw"
+            args.append(f"m.{raw}" if hasattr(sample, raw) else f"m.{name}")
+        elif n:
+            args.extend(f"m.{name}[{k}]" for k in range(n))
+        else:
+            args.append(f"m.{name}")
+    scope: dict[str, Any] = {"_p": cls.unpacker.pack}
+    exec(f"def enc(m):\n    return _p({', '.join(args)})\n", scope)  # noqa: S102 - generated from pymavlink's tables
+    return scope["enc"]
+
+
+_ENCODERS: dict[type, tuple[Any, bytes, int, int]] = {}
+
+
 def _fast_decode(data: bytes) -> list[Any] | None:
     """The messages of ``data`` when all of its frames qualify for the fast path, else None."""
     out: list[Any] = []
@@ -177,9 +197,34 @@ class MavlinkEndpoint:
         return int(self.sock.getsockname()[1])
 
     def pack(self, msg: Any) -> bytes:
-        """Serialise ``msg`` with this endpoint's system/component ids and sequence number."""
-        buf: bytes = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
+        """Serialise ``msg`` with this endpoint's system/component ids and sequence number.
+
+        The bytes are those of pymavlink's ``msg.pack`` (MAVLink 2, trailing zeros of the payload
+        stripped, CRC with CRC-extra), built without its per-message header and CRC objects; unlike
+        pymavlink, ``msg``'s own ``_header``/``_msgbuf`` are left as they were (nothing reads them).
+        """
+        mav = self.mav
+        cls = type(msg)
+        enc = _ENCODERS.get(cls)
+        if enc is None and _crc16 is not None and cls.id in _FAST:
+            enc = _ENCODERS[cls] = (
+                _payload_encoder(cls, msg),
+                bytes([cls.crc_extra]),
+                cls.id & 0xFFFF,
+                cls.id >> 16,
+            )
+        if enc is None or mav.signing.sign_outgoing:
+            buf: bytes = msg.pack(mav)
+        else:
+            payload_of, extra, id_low, id_high = enc
+            payload = payload_of(msg).rstrip(b"\x00") or b"\x00"
+            head = _HEADER.pack(
+                253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, id_low, id_high
+            )
+            body = head + payload
+            crc = _crc16(extra, _crc16(body[1:], 0xFFFF))
+            buf = body + bytes((crc & 0xFF, crc >> 8))
+        mav.seq = (mav.seq + 1) % 256
         return buf
 
     def queue(self, msg: Any) -> bytes:
