@@ -288,8 +288,12 @@ class Runner:
             if name not in self._decoded:
                 self._decoded.add(name)
                 self.rec.register_json(topic, *topics.mavlink_schema(name))
-            d = msg.to_dict()
-            d.pop("mavpackettype", None)
+            # msg.to_dict() without its per-field format_attr calls: same keys, order and values
+            md = msg.__dict__
+            d = {a: md[a] for a in msg._fieldnames}
+            for k, v in d.items():
+                if type(v) is bytes:
+                    d[k] = v.decode(errors="backslashreplace").rstrip("\x00")
             d["direction"] = direction
             self.rec.write_json(topic, t, d)
 
