@@ -50,6 +50,9 @@ def _rotation(q: np.ndarray) -> np.ndarray:
     )
 
 
+Vec3 = np.ndarray | list[float] | tuple[float, ...]
+
+
 class Estimator:
     """Fuses the frames the controller receives into a state estimate.
 
@@ -70,14 +73,16 @@ class Estimator:
         self.contact_offset = contact_offset
         self.qa = accel_sigma**2
         self.rm = mocap_sigma**2
-        self.lam = np.array([model.lambda_lon_ff, model.lambda_lat_ff, model.lambda_alt_ff])
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
-        self.P = np.tile(np.diag([1.0, 1.0]), (3, 1, 1))
-        self.q = np.array([1.0, 0.0, 0.0, 0.0])
-        self.rates = np.zeros(3)
+        self.lam = (model.lambda_lon_ff, model.lambda_lat_ff, model.lambda_alt_ff)
+        # The state as plain floats (a numpy op on 2- and 3-vectors costs more than the arithmetic):
+        # position, velocity, and per axis the 2x2 covariance as [P00, P01, P10, P11].
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._P = [[1.0, 0.0, 0.0, 1.0] for _ in range(3)]
+        self._q = (1.0, 0.0, 0.0, 0.0)
+        self._rates = (0.0, 0.0, 0.0)
         self.thrust = model.hover_thrust
-        self.acc_frd: np.ndarray | None = None
+        self._acc: tuple[float, float, float] | None = None
         self.imu_us: int | None = None
         self.t_us: int | None = None
         self.last_mocap_us: int | None = None
@@ -86,6 +91,37 @@ class Estimator:
         self.touch_t: dict[str, int | None] = {"front": None, "back": None}  # sim us of each pad reading
         self.tactile_timeout_s = TACTILE_TIMEOUT_S  # math.inf: hold the last reading forever
         self.rejected = 0
+
+    # -- views of the state (numpy, copies) -----------------------------------------------------------
+    @property
+    def p(self) -> np.ndarray:
+        """Position (m, NED)."""
+        return np.array(self._p)
+
+    @property
+    def v(self) -> np.ndarray:
+        """Velocity (m/s, NED)."""
+        return np.array(self._v)
+
+    @property
+    def P(self) -> np.ndarray:
+        """Per-axis [position, velocity] covariance, shape (3, 2, 2)."""
+        return np.array(self._P).reshape(3, 2, 2)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Attitude quaternion (w, x, y, z), FRD in NED."""
+        return np.array(self._q)
+
+    @property
+    def rates(self) -> np.ndarray:
+        """Body rates (rad/s, FRD)."""
+        return np.array(self._rates)
+
+    @property
+    def acc_frd(self) -> np.ndarray | None:
+        """The last IMU specific force (m/s^2, FRD), None before the first."""
+        return None if self._acc is None else np.array(self._acc)
 
     # -- inputs --------------------------------------------------------------------------------
     def _finite(self, *arrays: object) -> bool:
@@ -103,43 +139,53 @@ class Estimator:
         if self._finite(thrust_n):
             self.thrust = float(thrust_n)
 
-    def on_attitude(self, t_us: int, q: np.ndarray, rates: np.ndarray) -> None:
-        """Attitude quaternion (FRD in NED) and body rates (rad/s); advances the prediction to ``t_us``."""
-        if not self._finite(q, rates) or np.linalg.norm(q) < 1e-6:
+    def on_attitude(self, t_us: int, q: Vec3, rates: Vec3) -> None:
+        """Attitude quaternion (FRD in NED) and body rates (rad/s); advances the prediction to ``t_us``.
+
+        ``q`` and ``rates`` may be numpy arrays, lists or tuples."""
+        if not self._finite(q, rates):
             return
-        self.q = np.asarray(q, dtype=float) / np.linalg.norm(q)
-        self.rates = np.asarray(rates, dtype=float)
+        w, x, y, z = (float(c) for c in q)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if n < 1e-6:
+            return
+        self._q = (w / n, x / n, y / n, z / n)
+        r0, r1, r2 = rates
+        self._rates = (float(r0), float(r1), float(r2))
         self.predict(t_us)
 
-    def on_imu(self, t_us: int, acc_frd: np.ndarray) -> None:
+    def on_imu(self, t_us: int, acc_frd: Vec3) -> None:
         """IMU specific force (m/s^2, FRD): drives the prediction from now on (to ``t_us`` first)."""
         if not self._finite(acc_frd):
             return
         self.predict(t_us)
-        self.acc_frd = np.asarray(acc_frd, dtype=float)
+        a0, a1, a2 = acc_frd
+        self._acc = (float(a0), float(a1), float(a2))
         self.imu_us = t_us
 
-    def on_mocap(self, t_us: int, pos: np.ndarray) -> None:
+    def on_mocap(self, t_us: int, pos: Vec3) -> None:
         """Mocap position (m, NED): the measurement update."""
         if not self._finite(pos):
             return
-        pos = np.asarray(pos, dtype=float)
+        meas = [float(c) for c in pos]
         if not self.initialised:
-            self.p = pos.copy()
-            self.v = np.zeros(3)
-            self.P = np.tile(np.diag([self.rm, 0.01]), (3, 1, 1))
+            self._p = meas
+            self._v = [0.0, 0.0, 0.0]
+            self._P = [[self.rm, 0.0, 0.0, 0.01] for _ in range(3)]
             self.initialised = True
             self.t_us = t_us
         else:
             self.predict(t_us)
+            p, v, rm = self._p, self._v, self.rm
             for i in range(3):
-                P = self.P[i]
-                s = P[0, 0] + self.rm
-                k = P[:, 0] / s
-                innov = pos[i] - self.p[i]
-                self.p[i] += k[0] * innov
-                self.v[i] += k[1] * innov
-                self.P[i] = P - np.outer(k, P[0, :])
+                P00, P01, P10, P11 = self._P[i]
+                s = P00 + rm
+                k0 = P00 / s
+                k1 = P10 / s
+                innov = meas[i] - p[i]
+                p[i] += k0 * innov
+                v[i] += k1 * innov
+                self._P[i] = [P00 - k0 * P00, P01 - k0 * P01, P10 - k1 * P00, P11 - k1 * P01]
         self.last_mocap_us = t_us
         self._clamp_to_surface()
 
@@ -183,47 +229,69 @@ class Estimator:
             return
         self.t_us = t_us
         m = self.model
-        if self.acc_frd is not None and self.imu_us is not None and t_us - self.imu_us <= IMU_MAX_AGE_US:
-            acc = _rotation(self.q) @ self.acc_frd + np.array([0.0, 0.0, m.g])
+        w, x, y, z = self._q
+        # the rotation FRD -> NED of the measured attitude, as in _rotation
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        p, v = self._p, self._v
+        if self._acc is not None and self.imu_us is not None and t_us - self.imu_us <= IMU_MAX_AGE_US:
+            a0, a1, a2 = self._acc
+            ax = r00 * a0 + r01 * a1 + r02 * a2
+            ay = r10 * a0 + r11 * a1 + r12 * a2
+            az = r20 * a0 + r21 * a1 + r22 * a2 + m.g
         else:
-            acc = _rotation(self.q) @ np.array([0.0, 0.0, -self.thrust / m.m]) + np.array([0.0, 0.0, m.g])
-            acc = acc - self.lam * self.v
-        if self.contact and self.surface_x is not None:
-            acc[0] = 0.0
-        self.p += self.v * dt + 0.5 * acc * dt * dt
-        self.v += acc * dt
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        G = np.array([0.5 * dt * dt, dt])
-        self.P = F @ self.P @ F.T + np.outer(G, G) * self.qa  # all three axes at once
+            f = -self.thrust / m.m
+            lam = self.lam
+            ax = r02 * f - lam[0] * v[0]
+            ay = r12 * f - lam[1] * v[1]
+            az = r22 * f + m.g - lam[2] * v[2]
+        if self.surface_x is not None and self.contact:
+            ax = 0.0
+        hdt2 = 0.5 * dt * dt  # G[0]; the position step keeps the original 0.5 * a * dt * dt order
+        p[0] += v[0] * dt + 0.5 * ax * dt * dt
+        p[1] += v[1] * dt + 0.5 * ay * dt * dt
+        p[2] += v[2] * dt + 0.5 * az * dt * dt
+        v[0] += ax * dt
+        v[1] += ay * dt
+        v[2] += az * dt
+        # P <- F P F^T + G G^T qa with F = [[1, dt], [0, 1]], G = [dt^2/2, dt], per axis
+        qa = self.qa
+        g0g0, g0g1, g1g1 = hdt2 * hdt2 * qa, hdt2 * dt * qa, dt * dt * qa
+        for i, (P00, P01, P10, P11) in enumerate(self._P):
+            a00 = P00 + dt * P10
+            a01 = P01 + dt * P11
+            self._P[i] = [a00 + a01 * dt + g0g0, a01 + g0g1, P10 + P11 * dt + g0g1, P11 + g1g1]
         self._clamp_to_surface()
 
     def _clamp_to_surface(self, reset: bool = False) -> None:
         if self.surface_x is None:
             return
         wall = self.surface_x - self.contact_offset
-        if reset or (self.contact and self.p[0] != wall):
-            self.p[0] = wall
-            self.v[0] = 0.0
-            self.P[0] = np.diag([1e-6, 1e-4])
-        elif self.p[0] > wall:
+        p = self._p
+        if reset or (self.contact and p[0] != wall):
+            p[0] = wall
+            self._v[0] = 0.0
+            self._P[0] = [1e-6, 0.0, 0.0, 1e-4]
+        elif p[0] > wall:
             # The pad cannot be inside the wall: project the estimate back onto the feasible side.
-            self.p[0] = wall
-            self.v[0] = min(self.v[0], 0.0)
+            p[0] = wall
+            self._v[0] = min(self._v[0], 0.0)
 
     def estimate(self) -> Estimate:
         """The current estimate."""
-        roll, pitch, yaw = quat_to_euler(self.q)
-        p, q, r = self.rates
+        roll, pitch, yaw = quat_to_euler(self._q)
+        p, q, r = self._rates
         sr, cr = math.sin(roll), math.cos(roll)
         tp, cp = math.tan(pitch), math.cos(pitch)
         euler_rates = np.array([p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp])
         t = self.t_us or 0
         age = math.inf if self.last_mocap_us is None else (t - self.last_mocap_us) * 1e-6
-        sigma = float(math.sqrt(max(P[0, 0] for P in self.P)))
+        sigma = float(math.sqrt(max(P[0] for P in self._P)))
         return Estimate(
             t,
-            self.p.copy(),
-            self.v.copy(),
+            np.array(self._p),
+            np.array(self._v),
             np.array([roll, pitch, yaw]),
             euler_rates,
             self.contact,
@@ -235,4 +303,4 @@ class Estimator:
         """The paper's longitudinal x (m): CoG-to-surface distance minus CoG-to-contact-point, <= 0."""
         if self.surface_x is None:
             return None
-        return float(self.p[0] + self.contact_offset - self.surface_x)
+        return float(self._p[0] + self.contact_offset - self.surface_x)
