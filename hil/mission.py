@@ -8,11 +8,12 @@ surface (the paper: "the x reference is always set 5 cm behind the environmental
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from hil.plant import CONTACT_OFFSET_M, PEN_OFFSET_Z_M
+from hil.plant import CONTACT_OFFSET_M, PEN_OFFSET_Z_M, VehicleParams
 from hil.scenario import DockMission, Scenario
 
 
@@ -154,8 +155,13 @@ class Mission:
             sl = m.slide
             self.dock, self.speed, self.force, self.dwell_s = sl.dock, sl.speed_m_s, sl.force_n, sl.dwell_s
             self.path_yz = np.array(sl.waypoints, dtype=float)
-        # The path is where the pen draws; the CoG reference runs the pen's offset above it.
-        self.cog_path = None if self.path_yz is None else self.path_yz - np.array([0.0, PEN_OFFSET_Z_M])
+        # The path is where the pen draws; the CoG reference runs the pen's offset above it. Pressing with
+        # F_x tilts the vehicle nose-down by alpha = atan(F_x / m g), which lowers the pen (0.31 m ahead
+        # of the CoG) further: about 2.4 cm at 0.5 N.
+        mass = scenario.vehicle.mass_kg or VehicleParams().mass_kg
+        alpha = math.atan((self.force or 0.0) / (mass * 9.81))
+        pen_dz = -CONTACT_OFFSET_M * math.sin(alpha) + PEN_OFFSET_Z_M * math.cos(alpha)
+        self.cog_path = None if self.path_yz is None else self.path_yz - np.array([0.0, pen_dz])
         self._pieces = [] if self.cog_path is None else _corner_pieces(self.cog_path)
         self._piece_s = [_trapezoid_time(_length(p), self.speed, PATH_ACCEL_M_S2) for p in self._pieces]
         if self.dock is not None and self.surface_x is None:

@@ -97,6 +97,19 @@ def _title(run: Run) -> str:
     return f"{meta.get('scenario', run.path.name)} seed {meta.get('seed', '?')}: {verdict}"
 
 
+def _pen_path(run: Run) -> np.ndarray | None:
+    """The mission's path on the surface (where the pen should draw), from the attached scenario."""
+    sc = run.scenario()
+    if sc is None:
+        return None
+    try:
+        from hil.mission import Mission
+
+        return Mission(sc).path_world()
+    except ValueError:
+        return None
+
+
 def wall_plane(run: Run, path: Path) -> Path:
     """The y-z path in the wall plane with the reference (and the ink when recorded)."""
     fig = _figure("wall_plane")
@@ -104,7 +117,7 @@ def wall_plane(run: Run, path: Path) -> Path:
     tr, ref = run.truth(), run.reference()
     pts = [tr["pos"][:, 1:]]
     if len(ref["t"]):
-        ax.plot(ref["pos"][:, 1], ref["pos"][:, 2], "--", color="tab:blue", lw=1.5, label="reference")
+        ax.plot(ref["pos"][:, 1], ref["pos"][:, 2], "--", color="tab:blue", lw=1.5, label="CoG reference")
         pts.append(ref["pos"][:, 1:])
     if len(tr["t"]):
         ax.plot(tr["pos"][:, 1], tr["pos"][:, 2], color="0.45", lw=1.0, label="CoG (free flight)")
@@ -115,6 +128,10 @@ def wall_plane(run: Run, path: Path) -> Path:
         ax.plot(*tr["pos"][0, 1:], "o", color="0.3", ms=5, label="start")
     else:
         _no_data(ax, topics.TRUTH_STATE)
+    pen_path = _pen_path(run)
+    if pen_path is not None:
+        ax.plot(pen_path[:, 1], pen_path[:, 2], "-", color="tab:red", lw=1.0, alpha=0.8, label="pen path (reference for the ink)")
+        pts.append(pen_path[:, 1:])
     ink = run.ink()
     if len(ink):
         ax.plot(ink[:, 1], ink[:, 2], ".", color="black", ms=2.5, label="ink")
