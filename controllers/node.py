@@ -99,13 +99,13 @@ class Node:
         if kind == "ATTITUDE_QUATERNION":
             self.est.on_attitude(
                 msg.time_boot_ms * 1000,
-                np.array([msg.q1, msg.q2, msg.q3, msg.q4]),
-                np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+                (msg.q1, msg.q2, msg.q3, msg.q4),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
             )
         elif kind == "HIGHRES_IMU":
-            self.est.on_imu(msg.time_usec, np.array([msg.xacc, msg.yacc, msg.zacc]))
+            self.est.on_imu(msg.time_usec, (msg.xacc, msg.yacc, msg.zacc))
         elif kind == "ATT_POS_MOCAP":
-            self.est.on_mocap(msg.time_usec, np.array([msg.x, msg.y, msg.z]))
+            self.est.on_mocap(msg.time_usec, (msg.x, msg.y, msg.z))
         elif kind == "NAMED_VALUE_FLOAT":
             name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode().rstrip("\x00")
             for pad, key in protocol.TACTILE_NAMES.items():
