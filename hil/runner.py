@@ -24,9 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
 
 from faults.engine import FaultEngine
 from hil import topics
@@ -403,21 +408,27 @@ class Runner:
             self.trace.ink_t.append(t / 1e6)
             self.rec.write_json(topics.INK, t, {"pos": pen, "force_n": tr.touch_n[0]})
         self.trace.ref_force.append(math.nan if ref.force_n is None else ref.force_n)
-        pose = PoseInFrame()
-        pose.timestamp.FromNanoseconds(t * 1000)
-        pose.frame_id = "world"
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in tr.pos)
-        q = pose.pose.orientation
-        q.w, q.x, q.y, q.z = (float(v) for v in tr.quat)
+        # Built through constructor keywords (one call per message, same fields, same bytes).
+        ns = t * 1000
+        px, py, pz = (float(v) for v in tr.pos)
+        qw, qx, qy, qz = (float(v) for v in tr.quat)
+        stamp = Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
+        position = Vector3(x=px, y=py, z=pz)
+        orientation = Quaternion(w=qw, x=qx, y=qy, z=qz)
+        pose = PoseInFrame(
+            timestamp=stamp, frame_id="world", pose=Pose(position=position, orientation=orientation)
+        )
         self.rec.write_proto(topics.TRUTH_POSE, t, pose)
-        tf = FrameTransforms()
-        tr_msg = tf.transforms.add()
-        tr_msg.timestamp.FromNanoseconds(t * 1000)
-        tr_msg.parent_frame_id = "world"
-        tr_msg.child_frame_id = "base_link"
-        tr_msg.translation.x, tr_msg.translation.y, tr_msg.translation.z = (float(v) for v in tr.pos)
-        tr_msg.rotation.w, tr_msg.rotation.x, tr_msg.rotation.y, tr_msg.rotation.z = (
-            float(v) for v in tr.quat
+        tf = FrameTransforms(
+            transforms=[
+                FrameTransform(
+                    timestamp=stamp,
+                    parent_frame_id="world",
+                    child_frame_id="base_link",
+                    translation=position,
+                    rotation=orientation,
+                )
+            ]
         )
         self.rec.write_proto(topics.TF, t, tf)
         self.rec.write_json(
