@@ -50,6 +50,7 @@ from hil.plant import (
     Obstacle,
     PipeWall,
     Plant,
+    Truth,
     VehicleParams,
     Wall,
     World,
@@ -60,6 +61,7 @@ from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
 
+FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
 BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
 
 
@@ -388,10 +390,9 @@ class Runner:
         how = f"signal {-code}" if code < 0 else f"code {code}"
         return f"controller exited ({how}) at t={self.plant.t_us / 1e6:.3f} s"
 
-    def _record_truth(self) -> None:
+    def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
         p = self.plant
-        tr = p.truth()
         t = tr.t_us
         ref = self.mission.reference(t / 1e6)
         self.trace.t.append(t / 1e6)
@@ -626,15 +627,19 @@ class Runner:
                 plant.set_command(sp.roll, sp.pitch, sp.yaw, sp.thrust_n)
             for hook in self.step_hooks:
                 hook(self)
-            if t % self.truth_period_us == 0:
-                self._record_truth()
             due = self.sensors.due(t)
+            truth = plant.truth() if due or t % self.truth_period_us == 0 else None
+            if t % self.truth_period_us == 0:
+                assert truth is not None
+                self._record_truth(truth)
             if due:
-                truth = plant.truth()
+                assert truth is not None
                 for ch in due:
                     self._publish(self.sensors.sample(ch, truth))
-                # Out now, so the controller digests frames while the plant computes up to the tick.
-                self.link.flush()
+                # Out every FLUSH_PERIOD_US, so the controller digests frames while the plant computes
+                # up to the tick (one datagram per sensor step cost more in sendto than it saved).
+                if t % FLUSH_PERIOD_US == 0 or not self.lockstep:
+                    self.link.flush()
             if t % 1_000_000 == 0:
                 self.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
             if t % self.ctrl_period_us == 0:
