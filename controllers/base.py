@@ -37,7 +37,8 @@ class ControlInput:
 
     x_lon = [x, xdot, theta, thetadot] (m, m/s, rad, rad/s), x the paper's pad-to-surface coordinate;
     x_lat = [y, ydot, phi, phidot]; x_alt = [z, zdot] (NED, z down); psi yaw in rad;
-    contact is the tactile flag (either pad touching); t is sim time in s.
+    contact is the tactile flag (either pad touching), tactile_fresh whether it is backed by a recent
+    reading; t is sim time in s.
     """
 
     t: float
@@ -48,6 +49,7 @@ class ControlInput:
     contact: bool
     ref: Reference
     dt: float = 0.02
+    tactile_fresh: bool = True  # False: no recent tactile reading, contact is unknown (not "no contact")
 
 
 @dataclass

@@ -134,6 +134,7 @@ class Node:
             psi=float(e.rpy[2]),
             contact=e.contact,
             ref=ref,
+            tactile_fresh=self.est.tactile_age_s() <= self.est.tactile_timeout_s,
         )
         t0 = time.perf_counter()
         out = self.ctrl.step(inp)

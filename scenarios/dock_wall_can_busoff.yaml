@@ -12,7 +12,7 @@ world:
 start: {pos: [0.5, 0.0, 1.0]}
 mission:
   dock: {approach_speed_m_s: 0.25, push_past_m: 0.05, settle_s: 1.0}
-controller: baseline   # reports contact straight from the tactile input; hybrid-online holds PI through the outage (Table I leaves PI only on |xdot| >= dx_min) and this check fails it: 22 ticks
+controller: hybrid-online   # leaves PI when the tactile input goes silent (contact unknown) and docks again after
 links:
   route: {tactile: can}
   can:

@@ -88,3 +88,18 @@ def test_yaw_rotation(ctrl):
     ctrl.reset()
     b = ctrl.step(_inp([-0.25, 0, 0, 0], ref=Reference(x=-0.2, y=0.0, z=-1.0), psi=math.pi / 2))
     assert b.roll == pytest.approx(a.pitch, abs=1e-9) and b.pitch == pytest.approx(-a.roll, abs=1e-9)
+
+
+def test_silent_tactile_leaves_contact_mode(ctrl):
+    """Docked (PI), then the tactile input goes stale: contact is unknown, so the law must not go on
+    claiming it (mode FF), and it docks again once the pads report contact."""
+    ref = Reference(0.05, 0.0, -1.0, force=0.5)
+    docked = [0.0, 0.0, -0.078, 0.0]
+    for _ in range(3):
+        out = ctrl.step(_inp(docked, contact=True, ref=ref))
+    assert out.internals["mode"] == 1.0
+    stale = ControlInput(
+        0.0, np.array(docked), np.zeros(4), np.array([-1.0, 0.0]), 0.0, False, ref, tactile_fresh=False
+    )
+    assert ctrl.step(stale).internals["mode"] == 0.0
+    assert ctrl.step(_inp(docked, contact=True, ref=ref)).internals["mode"] == 1.0

@@ -109,6 +109,11 @@ class HybridOnline:
         # guard map (Table I) on the tactile flag and xdot
         xdot = float(x_lon[1])
         self.mode = next_mode(self.mode, bool(inp.contact), xdot, self._xdot_prev, m.dx_min)
+        if self.mode is Mode.PI and not inp.tactile_fresh:
+            # The tactile input went silent (a bus-off, a dead sensor): contact is unknown, and Table I
+            # keeps PI only on s = 1. Plan as free flight (which holds off the surface) and dock again
+            # through the guard map once the pads report.
+            self.mode = Mode.FF
         if math.isfinite(xdot):
             self._xdot_prev = xdot
         mode_lon = self.mode
