@@ -26,7 +26,7 @@ PAD_RADIUS_M = 0.015
 PAD_FRONT_X_M = 0.297  # body x of the front pad centre, as in aslquad.xml
 CONTACT_OFFSET_M = PAD_FRONT_X_M + PAD_RADIUS_M  # CoG to the front contact point along body x
 PEN_OFFSET_Z_M = -0.042  # body z of the pen tip (below the CoG), as in aslquad.xml
-CONTACT_SOLREF = (0.06, 0.4)  # time constant (s), damping ratio: as the pads in aslquad.xml
+CONTACT_SOLREF = (0.06, 0.7)  # time constant (s), damping ratio: as the pads in aslquad.xml
 CONTACT_SOLIMP = (0.2, 0.5, 0.001)  # impedance: soft enough that 50 Hz attitude steps do not unload the pad
 
 

@@ -271,7 +271,7 @@ class MinForceInContact(_Check):
 
     type: Literal["min_force_in_contact"]
     bound_n: float = 0.2
-    settle_s: float = Field(0.3, ge=0)
+    settle_s: float = Field(0.0, ge=0)
 
 
 class MaxPitchInContact(_Check):

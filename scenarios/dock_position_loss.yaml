@@ -26,3 +26,5 @@ checks:
   - {type: contact_fraction, min: 0.9}
   - {type: max_tilt, bound_deg: 20}
   - {type: deadline_misses, max: 0}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}   # rule (11), every sample in contact
+  - {type: max_pitch_in_contact}   # rule (12)

@@ -17,7 +17,7 @@ checks:
   # rule (11), every sample in contact from 0.5 s after the first touch: theta has relative degree 2
   # from theta_r and the closed-loop attitude (1) has its slow pole at ~0.1 s, so going from the
   # touch-down pitch to the force pitch takes ~0.3 s; 0.5 s adds the pad's impact transient.
-  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.5}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}
   - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}   # rule (12), pi/12
   - {type: max_tilt, bound_deg: 20}
   - {type: deadline_misses, max: 0}

@@ -17,7 +17,7 @@ checks:
   - {type: contact_established, before_s: 9}
   - {type: contact_speed, max_m_s: 0.3}
   - {type: docked_for, min_s: 5}
-  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.5}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}
   - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}   # rule (12), pi/12
   - {type: max_tilt, bound_deg: 20}
   - {type: deadline_misses, max: 0}

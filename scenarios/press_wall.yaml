@@ -4,7 +4,7 @@
 name: press_wall
 description: Dock on a flat wall, then track a stepped contact force 0.3 -> 0.8 -> 0.5 N.
 seed: 1
-duration_s: 18
+duration_s: 20
 world:
   wall: {x_m: 2.312}          # the front pad starts 1.5 m from the surface
 start: {pos: [0.5, 0.0, 1.0]}
@@ -13,8 +13,8 @@ mission:
     approach_speed_m_s: 0.25
     push_past_m: 0.05
     settle_s: 1.0
-    # first touch is at ~7.2 s; 0.3 N is asked from the start (it only matters once in contact)
-    force_schedule: [[0.0, 0.3], [10.0, 0.8], [14.0, 0.5]]
+    # dock pressing the default 0.5 N (first touch ~7.3 s), then the force program 0.3 -> 0.8 -> 0.5 N
+    force_schedule: [[0.0, 0.5], [9.0, 0.3], [12.0, 0.8], [16.0, 0.5]]
 controller: hybrid-online
 checks:
   - {type: contact_established, before_s: 9}
@@ -24,7 +24,6 @@ checks:
   # No loss of contact while tracking the force (docking settles by ~8.5 s; its bounce is no_rebound's).
   - {type: contact_fraction, min: 1.0, from_s: 9.0}
   - {type: force_rmse, bound_n: 0.1, settle_s: 1.0}
-  # Rule (11) from 1 s after the first touch: the impact transient is no_rebound's.
-  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 1.0}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}
   - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}
   - {type: deadline_misses, max: 0}

@@ -25,3 +25,4 @@ checks:
   - {type: docked_for, min_s: 3}
   - {type: max_pitch_in_contact}
   - {type: deadline_misses, max: 0}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}   # rule (11), every sample in contact

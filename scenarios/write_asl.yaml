@@ -21,7 +21,6 @@ checks:
   - {type: tracking_rmse, axes: [y, z], bound_m: 0.03}
   - {type: contact_fraction, min: 0.99}
   - {type: no_rebound, max_gap_m: 0.01}
-  # Rule (11) from 1 s after the first touch: the impact transient is no_rebound's.
-  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 1.0}
+  - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}
   - {type: max_pitch_in_contact}
   - {type: deadline_misses, max: 0}

@@ -86,8 +86,8 @@ def _approach(speed: float) -> float:
 
 
 def test_slow_approach_docks_fast_one_rebounds() -> None:
-    assert _approach(0.3) < 0.005  # measured 3.6 mm
-    assert _approach(1.2) > 0.03  # measured 6.8 cm
+    assert _approach(0.3) < 0.002  # measured 0.0 mm
+    assert _approach(1.2) > 0.01  # measured 14 mm
 
 
 def test_touch_sensor_reads_the_push() -> None:

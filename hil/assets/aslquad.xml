@@ -10,12 +10,12 @@
   <default>
     <geom contype="0" conaffinity="0" rgba="0.3 0.3 0.35 1"/>
     <default class="pad">
-      <!-- solref 0.06 s / damping ratio 0.4 with impedance 0.2-0.5: a compliant pad (0.1 mm at 0.5 N, so
+      <!-- solref 0.06 s / damping ratio 0.7 with impedance 0.2-0.5: a compliant pad (0.1 mm at 0.5 N, so
            the 50 Hz attitude steps of a controller do not unload it); an approach at <= 0.3 m/s settles
-           within 4 mm of the wall, one at 1.2 m/s bounces ~7 cm off it (measured open loop, see
+           within 0.1 mm of the wall, one at 1.2 m/s bounces ~1.4 cm off it (measured open loop, see
            tests/test_plant.py). The surfaces hil.plant adds use the same solref/solimp. -->
       <geom type="sphere" size="0.015" contype="1" conaffinity="1" condim="3" friction="0.1 0.005 0.0001"
-            solref="0.06 0.4" solimp="0.2 0.5 0.001" rgba="0.1 0.1 0.1 1"/>
+            solref="0.06 0.7" solimp="0.2 0.5 0.001" rgba="0.1 0.1 0.1 1"/>
     </default>
   </default>
   <worldbody>
