@@ -21,7 +21,6 @@ seconds) until a GCS HEARTBEAT arrives, and ``gcs.max_rtf`` caps a lockstep run'
 from __future__ import annotations
 
 import errno
-import select
 import struct
 import time
 from collections.abc import Callable
@@ -31,7 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from hil.links import protocol
 from hil.links.frames import world_to_ned
-from hil.links.udp import LOOPBACK, MavlinkEndpoint, Received
+from hil.links.udp import LOOPBACK, MavlinkEndpoint
 from hil.scenario import ScenarioError
 
 if TYPE_CHECKING:
@@ -48,29 +47,6 @@ def _bytewise(value: int) -> float:
     return float(struct.unpack("<f", struct.pack("<i", value))[0])
 
 
-class _PeerEndpoint(MavlinkEndpoint):
-    """A MavlinkEndpoint that answers whoever sent the last valid datagram (a new GCS replaces the old)."""
-
-    def poll(self, timeout_s: float = 0.0) -> list[Received]:
-        out: list[Received] = []
-        if timeout_s > 0:
-            ready, _, _ = select.select([self.sock], [], [], timeout_s)
-            if not ready:
-                return out
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except OSError:  # BlockingIOError included: nothing more
-                break
-            self.stats.rx_datagrams += 1
-            self.stats.rx_bytes += len(data)
-            frames = self._parse(data)
-            if any(f.msg is not None for f in frames):
-                self.remote = (addr[0], addr[1])
-            out.extend(frames)
-        return out
-
-
 class GroundStation:
     """The run's GCS endpoint; ``on_inject(unit, type, instance) -> MAV_RESULT`` is set by the fault engine."""
 
@@ -81,12 +57,13 @@ class GroundStation:
         self.on_inject: Callable[[int, int, int], int] | None = None
         self.note = ""
         try:
-            self.link = _PeerEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, port))
+            self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, port))
         except OSError as exc:
             if port != DEFAULT_PORT or exc.errno != errno.EADDRINUSE:
                 raise ScenarioError(f"gcs.port: cannot bind udp {LOOPBACK}:{port} ({exc.strerror})") from None
-            self.link = _PeerEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
+            self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
             self.note = f"udp {LOOPBACK}:{port} is in use; "
+        self.link.follow_peer = True  # a new GCS replaces the old one
         self.peers_seen: set[tuple[int, int]] = set()
         self.commands = 0
         self._wall0: float | None = None

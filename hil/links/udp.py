@@ -185,6 +185,9 @@ class MavlinkEndpoint:
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.remote = remote
+        # True: answer whoever sent the last valid datagram (a ground station that reconnects); False: the
+        # first peer stays the peer (the controller link).
+        self.follow_peer = False
         self.mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self.stats = LinkStats()
@@ -284,7 +287,7 @@ class MavlinkEndpoint:
             self.stats.rx_datagrams += 1
             self.stats.rx_bytes += len(data)
             frames = self._parse(data)
-            if self.remote is None and any(f.msg is not None for f in frames):
+            if (self.remote is None or self.follow_peer) and any(f.msg is not None for f in frames):
                 self.remote = (addr[0], addr[1])
             out.extend(frames)
         return out
