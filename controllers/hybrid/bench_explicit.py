@@ -86,10 +86,12 @@ def _stats(us: list[float]) -> dict[str, float]:
 
 def _tables(
     model: VehicleModel, table_path: str | Path | None
-) -> tuple[Any, dict[str, dict[Mode, Table]], Path]:
+) -> tuple[Any, dict[str, dict[Mode, Table]], Path, dict[str, HybridMPC]]:
+    """What bench and verify both start from: specs, the loaded tables, their path, one online MPC each."""
     specs = build_specs(model)
     path = Path(table_path) if table_path else default_table_path(model.N)
-    return specs, load_tables(path, specs), path
+    mpcs = {s: HybridMPC(getattr(specs, s)) for s in SUBSYSTEMS}
+    return specs, load_tables(path, specs), path, mpcs
 
 
 def bench_explicit(
@@ -97,8 +99,7 @@ def bench_explicit(
 ) -> dict[str, Any]:
     """Per-step times online / explicit sequential / explicit indexed, region counts, table size, ratios."""
     model = VehicleModel() if model is None else model
-    specs, tables, path = _tables(model, table_path)
-    mpcs = {s: HybridMPC(getattr(specs, s)) for s in SUBSYSTEMS}
+    specs, tables, path, mpcs = _tables(model, table_path)
     cases = envelope_cases(specs, mpcs, n_states, seed)
     res: dict[str, Any] = {
         "table": str(path),
@@ -260,8 +261,7 @@ def verify_explicit(
 ) -> dict[str, Any]:
     """Agreement of the explicit input (indexed; sequential on a subset) with the online input."""
     model = VehicleModel() if model is None else model
-    specs, tables, path = _tables(model, table_path)
-    mpcs = {s: HybridMPC(getattr(specs, s)) for s in SUBSYSTEMS}
+    specs, tables, path, mpcs = _tables(model, table_path)
     layouts = {s: tables[s][next(iter(tables[s]))].layout for s in SUBSYSTEMS if tables[s]}
     raws = {s: [raw_qp(q, layouts[s]) for q in mpcs[s]._qps] for s in layouts}
     cases = envelope_cases(specs, mpcs, n_states, seed)
