@@ -12,8 +12,9 @@ field names of :class:`VehicleModel` (flat mapping), e.g.::
     b_roll: 410.0
     bd_roll: 54.0
     c_roll: 410.0
+    tau_pitch: 0.016    # input dead time of (1) [s], 0 <= tau < Ts
 
-Unknown keys raise ``ValueError`` naming the key.
+Unknown keys and bad values raise ``ValueError`` (one line) naming the key.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+ATTITUDE_AXES = ("pitch", "roll", "yaw")
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,16 @@ class VehicleModel:
     b_yaw: float = 100.0  # 1/s^2
     bd_yaw: float = 20.0  # 1/s
     c_yaw: float = 100.0  # 1/s^2
+    # input dead time tau of (1) per axis, s: lambda responds to lambda_ref(t - tau), 0 <= tau < Ts.
+    # `hil identify` fits it (the rotor lag, 12.5/25 ms, makes the real loop third order; a dead time of
+    # 16-19 ms captures most of it); the hybrid controller compensates it by predicting the state it
+    # starts from tau ahead (HybridOnline.predict_delay), which holds one command in flight, hence < Ts.
+    # None means 0 s (eq. (1) as published); 0 is stored as None. Why not 0.0: the explicit tables'
+    # header lists the model they were built for, and a field the header lacks reads there as None, so
+    # only None keeps the shipped tables (built before these keys existed) loadable. Read via dead_time().
+    tau_pitch: float | None = None  # s
+    tau_roll: float | None = None  # s
+    tau_yaw: float | None = None  # s (not used by the MPC, like b_yaw)
 
     # --- linear drag / viscous friction coefficients of (3)-(5), 1/s
     lambda_lon_ff: float = 1.25  # DESIGN.md Sec. 8 ("lambda_lon = lambda_lat = 1.25 1/s")
@@ -81,6 +94,22 @@ class VehicleModel:
     Ts: float = 0.02  # s
     N: int = 10
 
+    def __post_init__(self) -> None:
+        for axis in ATTITUDE_AXES:
+            key = f"tau_{axis}"
+            tau = getattr(self, key)
+            if tau is None:
+                continue
+            if isinstance(tau, bool) or not isinstance(tau, int | float):
+                raise ValueError(f"VehicleModel key {key!r} must be a number (s), got {tau!r}")
+            if not (math.isfinite(tau) and 0.0 <= tau < self.Ts):
+                raise ValueError(
+                    f"VehicleModel key {key!r} must be a dead time with 0 <= {key} < Ts = {self.Ts:g} s, "
+                    f"got {tau!r}"
+                )
+            # one spelling per model: tau = 0 is the default (see the field comment)
+            object.__setattr__(self, key, None if tau == 0.0 else float(tau))
+
     @property
     def l_E(self) -> float:
         """Lever arm of the contact force about the CoG, l_a sin(beta - theta0) in m (paper Sec. II-B)."""
@@ -93,9 +122,16 @@ class VehicleModel:
 
     def attitude(self, axis: str) -> tuple[float, float, float]:
         """(b, b_rate, c) of model (1) for axis 'pitch', 'roll' or 'yaw'."""
-        if axis not in ("pitch", "roll", "yaw"):
+        if axis not in ATTITUDE_AXES:
             raise ValueError(f"unknown attitude axis {axis!r}")
         return (getattr(self, f"b_{axis}"), getattr(self, f"bd_{axis}"), getattr(self, f"c_{axis}"))
+
+    def dead_time(self, axis: str) -> float:
+        """Input dead time tau (s) of model (1) for axis 'pitch', 'roll' or 'yaw'; 0.0 when unset."""
+        if axis not in ATTITUDE_AXES:
+            raise ValueError(f"unknown attitude axis {axis!r}")
+        tau = getattr(self, f"tau_{axis}")
+        return 0.0 if tau is None else float(tau)
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], base: VehicleModel | None = None) -> VehicleModel:
@@ -113,7 +149,7 @@ class VehicleModel:
                 if isinstance(value, bool) or not isinstance(value, int | float):
                     raise ValueError(f"VehicleModel key {key!r} must be a number, got {value!r}")
                 kwargs[key] = float(value)
-        return replace(base if base is not None else cls(), **kwargs)
+        return replace(base if base is not None else cls(), **kwargs)  # __post_init__ checks tau_*
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> VehicleModel:
@@ -125,6 +161,7 @@ class VehicleModel:
         return cls.from_mapping(data)
 
     def to_yaml(self, path: str | Path) -> None:
-        """Write every field as a flat YAML mapping (round-trips through :meth:`from_yaml`)."""
+        """Write every field as a flat YAML mapping (round-trips through :meth:`from_yaml`); tau_* in s."""
+        data = asdict(self) | {f"tau_{a}": self.dead_time(a) for a in ATTITUDE_AXES}
         with open(path, "w", encoding="utf-8") as fh:
-            yaml.safe_dump(asdict(self), fh, sort_keys=False)
+            yaml.safe_dump(data, fh, sort_keys=False)

@@ -16,11 +16,13 @@ Per axis lambda in (roll, pitch, yaw), from a recording of a scenario with an ``
    (Sanathanan-Koerner), coherence-weighted, refined with scipy.optimize.least_squares on log-magnitude
    and phase. tau is fixed at minus half the physics step: the plant integrates the loop with MuJoCo's
    (semi-)implicit Euler, whose position update uses the new velocity, an effective half-step lead.
-   A second fit with tau free (a dead time) is reported beside it.
+   Two fits with tau free (a dead time, which captures most of the rotor lag eq. (1) alone cannot):
+   c free (reported), and c = b, tau >= 0 (:func:`fit_written`): the one written for the controller.
 4. Time-domain validation: the fitted model driven by the recorded u over the window; VAF (%) against y.
 
-Output: a VehicleModel YAML (``b_roll, bd_roll, c_roll, ...``, read by ``controllers.model``) with the fit
-quality as comments, a ``.fit.json`` side file, a rich table on stdout and a Bode plot per axis.
+Output: a VehicleModel YAML (``b_roll, bd_roll, c_roll, tau_roll, ...``, read by ``controllers.model``,
+which refuses tau >= Ts) with the fit quality and the other two fits as comments, a ``.fit.json`` side
+file, a rich table on stdout and a Bode plot per axis.
 Note that the plant's explicit 1 kHz loop realises eq. (1) with every parameter scaled by about
 (1 + h bd / 2) (h the physics step): +3 % for pitch; :func:`discrete_equivalent` gives the exact figures.
 """
@@ -72,7 +74,8 @@ class AxisSignals:
 
 @dataclass
 class DelayFit:
-    """Eq. (1) with a fitted input dead time: c exp(-s tau) / (s^2 + bd s + b); tau in s."""
+    """Eq. (1) with a fitted input dead time: c exp(-s tau) / (s^2 + bd s + b); b, c in 1/s^2, bd in 1/s,
+    tau in s, VAF in %."""
 
     b: float
     bd: float
@@ -85,9 +88,11 @@ class DelayFit:
 class AxisFit:
     """Identified eq. (1) for one axis: b (1/s^2), bd (1/s), c (1/s^2), and how well it fits.
 
-    ``b, bd, c`` (with the fixed pipeline delay ``delay_s``) are what goes to the controller;
-    ``with_delay`` is the same structure with a fitted dead time, reported for comparison (the rotor
-    lag makes the real loop third order; a dead time captures most of it, eq. (1) alone cannot)."""
+    ``b, bd, c``: eq. (1) alone (with the fixed pipeline delay ``delay_s``), reported for comparison;
+    ``with_delay``: the same with a fitted dead time, c free, reported; ``written``: eq. (1) with c = b
+    and a dead time tau >= 0 (:func:`fit_written`), what goes to the controller (VehicleModel b_, bd_,
+    c_, tau_<axis>). The rotor lag makes the real loop third order; a dead time captures most of it,
+    eq. (1) alone cannot."""
 
     axis: str
     b: float
@@ -100,6 +105,7 @@ class AxisFit:
     fs_hz: float
     delay_s: float
     with_delay: DelayFit
+    written: DelayFit
     f_hz: np.ndarray = field(repr=False)
     frf: np.ndarray = field(repr=False)  # complex G(j 2 pi f) from data, band values
     coherence: np.ndarray = field(repr=False)
@@ -109,8 +115,13 @@ class AxisFit:
         return _model(np.array([self.b, self.bd, self.c]), 2 * np.pi * np.asarray(f_hz), self.delay_s)
 
     def model_with_delay(self, f_hz: np.ndarray) -> np.ndarray:
-        """The fitted G(j 2 pi f) with the fitted dead time."""
+        """The fitted G(j 2 pi f) with the fitted dead time (c free)."""
         d = self.with_delay
+        return _model(np.array([d.b, d.bd, d.c]), 2 * np.pi * np.asarray(f_hz), d.tau_s)
+
+    def model_written(self, f_hz: np.ndarray) -> np.ndarray:
+        """G(j 2 pi f) of the model written to the VehicleModel file (c = b, dead time)."""
+        d = self.written
         return _model(np.array([d.b, d.bd, d.c]), 2 * np.pi * np.asarray(f_hz), d.tau_s)
 
     def summary(self) -> dict[str, Any]:
@@ -308,13 +319,18 @@ def _linear_fit(f_hz: np.ndarray, g: np.ndarray, wt: np.ndarray, delay_s: float)
 
 
 def fit_frf(
-    frf: Frf, delay_s: float = 0.0, weighting: str = "coherence", fit_delay: bool = False
+    frf: Frf,
+    delay_s: float = 0.0,
+    weighting: str = "coherence",
+    fit_delay: bool = False,
+    unit_gain: bool = False,
 ) -> tuple[float, float, float, float]:
     """Fit G(s) = c exp(-s tau) / (s^2 + bd s + b) to the band FRF; returns (b, bd, c, tau).
 
     Linear LS (coherence-weighted, Sanathanan-Koerner) for a start, then scipy.optimize.least_squares
     on log-magnitude and phase of model/data, the model averaged over each band as the data were.
     ``delay_s``: tau, fixed unless ``fit_delay`` (then the start value of a fourth parameter).
+    ``unit_gain``: c = b (static gain 1, the attitude loop holds a constant reference), one parameter less.
     Weights per band: ``coherence`` (default): coh / (1 - coh), the inverse variance of the ETFE;
     ``output``: that times the output power coherent with the excitation, so that a band counts as
     much as the response it carries (closer to the time-domain output error)."""
@@ -326,16 +342,23 @@ def fit_frf(
     wt = np.sqrt(wc)
     p0 = np.maximum(_linear_fit(frf.f_hz, frf.g, np.sqrt(_weights(frf.coherence)), delay_s), 1e-3)
     w_bins = 2 * np.pi * frf.bin_f_hz
+    n_p = 2 if unit_gain else 3  # log b, log bd[, log c]
+
+    def params(q: np.ndarray) -> np.ndarray:
+        p = np.exp(q[:n_p])
+        return np.array([p[0], p[1], p[0]]) if unit_gain else p
 
     def resid(q: np.ndarray) -> np.ndarray:
-        tau = q[3] if fit_delay else delay_s
-        ratio = frf.average(_model(np.exp(q[:3]), w_bins, tau)) / frf.g
+        tau = q[n_p] if fit_delay else delay_s
+        ratio = frf.average(_model(params(q), w_bins, tau)) / frf.g
         return np.concatenate([wt * np.log(np.abs(ratio)), wt * np.angle(ratio)])
 
-    x0 = np.log(p0) if not fit_delay else np.append(np.log(p0), delay_s)
+    x0 = np.log(p0[:n_p])
+    if fit_delay:
+        x0 = np.append(x0, delay_s)
     sol = optimize.least_squares(resid, x0, method="lm", x_scale="jac")
-    b, bd, c = np.exp(sol.x[:3])
-    return float(b), float(bd), float(c), float(sol.x[3]) if fit_delay else delay_s
+    b, bd, c = params(sol.x)
+    return float(b), float(bd), float(c), float(sol.x[n_p]) if fit_delay else delay_s
 
 
 # -- time domain ---------------------------------------------------------------------------------------
@@ -376,6 +399,21 @@ def vaf_pct(y: np.ndarray, yhat: np.ndarray) -> float:
     return float(100.0 * (1.0 - np.var(y - yhat) / np.var(y)))
 
 
+def fit_written(frf: Frf, sig: AxisSignals, tau_start_s: float) -> DelayFit:
+    """The model ``write_params`` puts in the VehicleModel file: eq. (1) with static gain 1 (c = b) and a
+    fitted dead time tau >= 0 (s), VAF against ``sig``.
+
+    c = b: with c free the dead-time fit trades the static gain for the phase above ~1 Hz (c/b 0.81 on
+    the default-lag plant, where the loop's gain is 1: |G| is 0.96 at 0.47 Hz and the zero-lag fit gives
+    c/b = 0.999), and a force controller's steady pitch goes as b/c (measured: press_wall force RMSE
+    0.135 N with c free, 0.032 N with c = b, dock_wall seed 1, no compensation). tau >= 0: the controller's model has no lead; a negative
+    fitted tau (the plant integrator's half-step lead, zero rotor lag) is refitted at tau = 0."""
+    b, bd, c, tau = fit_frf(frf, tau_start_s, fit_delay=True, unit_gain=True)
+    if tau < 0.0:
+        b, bd, c, tau = fit_frf(frf, 0.0, unit_gain=True)
+    return DelayFit(b, bd, c, tau, vaf_pct(sig.y, simulate(b, bd, c, sig.t, sig.u, sig.y[0], tau)))
+
+
 def identify(
     path: Path, source: str = "attitude", delay_s: float | None = None, min_coherence: float = MIN_COHERENCE
 ) -> list[AxisFit]:
@@ -404,6 +442,7 @@ def identify(
         vaf = vaf_pct(sig.y, simulate(b, bd, c, sig.t, sig.u, sig.y[0], tau))
         b2, bd2, c2, tau2 = fit_frf(frf, tau, fit_delay=True)
         vaf2 = vaf_pct(sig.y, simulate(b2, bd2, c2, sig.t, sig.u, sig.y[0], tau2))
+        written = fit_written(frf, sig, tau)
         fits.append(
             AxisFit(
                 sig.axis,
@@ -417,6 +456,7 @@ def identify(
                 fs,
                 tau,
                 DelayFit(b2, bd2, c2, tau2, vaf2),
+                written,
                 frf.f_hz,
                 frf.g,
                 frf.coherence,
@@ -427,24 +467,28 @@ def identify(
 
 # -- output --------------------------------------------------------------------------------------------
 def write_params(fits: list[AxisFit], out: Path, recording: Path) -> None:
-    """VehicleModel YAML (keys b_<axis>, bd_<axis>, c_<axis>) with the fit quality as comments, and
-    ``<out>.fit.json`` beside it."""
+    """VehicleModel YAML (keys b_<axis>, bd_<axis>, c_<axis>, tau_<axis>: the ``written`` fits) with the
+    fit quality and the other fits as comments, and ``<out>.fit.json`` beside it."""
     lines = [
-        f"# Closed-loop attitude model, eq. (1), identified by `hil identify` from {recording.name}",
-        "# lambda_ddot = -b lambda - bd lambda_dot + c lambda_ref  (rad, NED/FRD; b, c in 1/s^2, bd in 1/s)",
+        f"# Closed-loop attitude model, eq. (1) with an input dead time, identified by `hil identify` from "
+        f"{recording.name}",
+        "# lambda_ddot = -b lambda - bd lambda_dot + c lambda_ref(t - tau)  (rad, NED/FRD; b, c in 1/s^2, "
+        "bd in 1/s, tau in s; c = b: static gain 1)",
     ]
     for fit in fits:
-        lines.append(
+        w, d = fit.written, fit.with_delay
+        lines += [
             f"# {fit.axis}: coherence mean {fit.coherence_mean:.3f} in {fit.band_hz[0]:g}-{fit.band_hz[1]:g} Hz, "
-            f"VAF {fit.vaf_pct:.1f} %, {fit.n_samples} samples at {fit.fs_hz:g} Hz"
-        )
-        d = fit.with_delay
-        lines.append(
-            f"#   with a fitted dead time (not a VehicleModel key): b {d.b:.6g}, bd {d.bd:.6g}, c {d.c:.6g}, "
-            f"tau {d.tau_s * 1e3:.2f} ms, VAF {d.vaf_pct:.1f} %"
-        )
+            f"{fit.n_samples} samples at {fit.fs_hz:g} Hz; this model: tau {w.tau_s * 1e3:.2f} ms, "
+            f"VAF {w.vaf_pct:.1f} %",
+            f"#   eq. (1) alone (no dead time): b {fit.b:.6g}, bd {fit.bd:.6g}, c {fit.c:.6g}, "
+            f"VAF {fit.vaf_pct:.1f} %",
+            f"#   dead time with c free: b {d.b:.6g}, bd {d.bd:.6g}, c {d.c:.6g}, tau {d.tau_s * 1e3:.2f} ms, "
+            f"VAF {d.vaf_pct:.1f} %",
+        ]
     for fit in fits:
-        lines += [f"b_{fit.axis}: {fit.b:.6g}", f"bd_{fit.axis}: {fit.bd:.6g}", f"c_{fit.axis}: {fit.c:.6g}"]
+        w, a = fit.written, fit.axis
+        lines += [f"b_{a}: {w.b:.6g}", f"bd_{a}: {w.bd:.6g}", f"c_{a}: {w.c:.6g}", f"tau_{a}: {w.tau_s:.6g}"]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
     side = out.with_suffix(".fit.json")
@@ -460,16 +504,17 @@ def bode_plot(fit: AxisFit, out: Path) -> None:
 
     fm = np.logspace(np.log10(fit.band_hz[0]), np.log10(fit.band_hz[1]), 300)
     gm = fit.model(fm)
+    w = fit.written
     fig, (ax_m, ax_p, ax_c) = plt.subplots(3, 1, sharex=True, figsize=(7, 8), height_ratios=[3, 3, 1.5])
     ax_m.semilogx(fit.f_hz, 20 * np.log10(np.abs(fit.frf)), "o", ms=3, label="data (ETFE)")
-    gd = fit.model_with_delay(fm)
-    ax_m.semilogx(fm, 20 * np.log10(np.abs(gm)), "-", label="model (1)")
+    gd = fit.model_written(fm)
+    ax_m.semilogx(fm, 20 * np.log10(np.abs(gm)), "-", label=f"(1) alone (VAF {fit.vaf_pct:.1f} %)")
     ax_m.semilogx(
-        fm, 20 * np.log10(np.abs(gd)), "--", label=f"(1) + dead time {fit.with_delay.tau_s * 1e3:.1f} ms"
+        fm, 20 * np.log10(np.abs(gd)), "--", label=f"(1) + dead time, c = b (VAF {w.vaf_pct:.1f} %)"
     )
     ax_m.set_ylabel("|G| (dB)")
     ax_m.set_title(
-        f"{fit.axis}: b={fit.b:.4g} 1/s², bd={fit.bd:.4g} 1/s, c={fit.c:.4g} 1/s²  (VAF {fit.vaf_pct:.1f} %)"
+        f"{fit.axis}: b={w.b:.4g} 1/s², bd={w.bd:.4g} 1/s, c={w.c:.4g} 1/s², tau={w.tau_s * 1e3:.2f} ms"
     )
     ax_m.legend()
     ax_m.grid(True, which="both", alpha=0.3)
@@ -501,20 +546,21 @@ def cmd_identify(args: argparse.Namespace, console: Console) -> int:
     except (IdentifyError, RecordingError) as exc:
         Console(stderr=True, soft_wrap=True).print(f"error: {exc}", markup=False, highlight=False)
         return EXIT_INPUT
-    table = Table(title=f"eq. (1) identified from {path.name} ({args.source})")
-    for col in ("axis", "b 1/s²", "bd 1/s", "c 1/s²", "band Hz", "coh", "VAF %", "+dead time ms", "VAF %"):
+    table = Table(title=f"eq. (1) + dead time (c = b) identified from {path.name} ({args.source})")
+    for col in ("axis", "b 1/s²", "bd 1/s", "c 1/s²", "tau ms", "VAF %", "band Hz", "coh", "(1) alone VAF %"):
         table.add_column(col)
     for fit in fits:
+        w = fit.written
         table.add_row(
             fit.axis,
-            f"{fit.b:.4g}",
-            f"{fit.bd:.4g}",
-            f"{fit.c:.4g}",
+            f"{w.b:.4g}",
+            f"{w.bd:.4g}",
+            f"{w.c:.4g}",
+            f"{w.tau_s * 1e3:.2f}",
+            f"{w.vaf_pct:.1f}",
             f"{fit.band_hz[0]:g}-{fit.band_hz[1]:g}",
             f"{fit.coherence_mean:.3f}",
             f"{fit.vaf_pct:.1f}",
-            f"{fit.with_delay.tau_s * 1e3:.2f}",
-            f"{fit.with_delay.vaf_pct:.1f}",
         )
     console.print(table)
     if args.out:
@@ -533,7 +579,7 @@ def register(sub: Any) -> None:
     """Add ``identify`` to the ``hil`` subparsers."""
     p = sub.add_parser("identify", help="grey-box identification of the attitude model (1) from a recording")
     p.add_argument("recording", help="RUN.mcap of a scenario with an excitation: key")
-    p.add_argument("--out", help="write the VehicleModel YAML (b_roll, bd_roll, c_roll, ...) here")
+    p.add_argument("--out", help="write the VehicleModel YAML (b_roll, bd_roll, c_roll, tau_roll, ...) here")
     p.add_argument("--plots", help="directory for Bode plots (bode_<axis>.png)")
     p.add_argument(
         "--source",
