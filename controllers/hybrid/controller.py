@@ -10,6 +10,9 @@ relative to it. theta/phi of the state are yaw-relative Euler angles, so they (a
 rotated by -psi into the surface frame, and the commanded theta_r/phi_r are rotated back by psi
 (paper Sec. III-E); with psi = 0 both rotations are the identity.
 Thrust: (m g + T_r) / (cos phi cos theta) with the estimated attitude, cos product floored at cos^2(45 deg).
+Input dead time (model keys tau_pitch, tau_roll > 0): the lon/lat state the MPC starts from is predicted
+tau ahead (:meth:`HybridOnline.predict_delay`), so that the plan's first input acts on the state it will
+meet; with tau = 0 (the default) the measured state is used as is.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 
 from controllers.base import ControlInput, ControlOutput, Reference
-from controllers.hybrid.automaton import Mode, aux_mode, next_mode
+from controllers.hybrid.automaton import Mode, aux_mode, flow_map, next_mode
 from controllers.hybrid.mpc import (
     DEFAULT_SOLVER,
     HybridMPC,
@@ -31,6 +34,7 @@ from controllers.hybrid.mpc import (
     lat_reference,
     lon_reference,
 )
+from controllers.hybrid.pwa import zoh
 from controllers.model import VehicleModel
 
 FORCE_RATE_N_S = 0.5  # largest change of the tracked contact force per second (N/s)
@@ -70,11 +74,33 @@ class HybridOnline:
         self.n_nonfinite = 0
         self.n_fallback = 0
         self._force: float | None = None  # the rate-limited force reference (N)
+        # Dead-time predictor: per subsystem with tau > 0, the exact ZOH map over tau of each mode's flow,
+        # x(t + tau) = A x(t) + B u_prev + f, and the last tilt command sent (rad, surface frame).
+        taus = {"lon": self.model.dead_time("pitch"), "lat": self.model.dead_time("roll")}
+        self._delay_maps = {
+            sub: {mode: zoh(flow_map(sub, mode, self.model), tau) for mode in (Mode.FF, Mode.PI)}
+            for sub, tau in taus.items()
+            if tau > 0.0
+        }
+        self._u_sent = {"lon": 0.0, "lat": 0.0}  # before the first answer the plant holds level
 
     def reset(self) -> None:
         """Back to free flight, counters kept."""
         self.mode = Mode.FF
         self._xdot_prev = 0.0
+
+    def predict_delay(self, sub: str, x: np.ndarray, mode: Mode) -> np.ndarray:
+        """State of subsystem ``sub`` ('lon', 'lat') tau (its axis's dead time, s) after ``x``, in ``mode``.
+
+        Over the next tau the attitude loop still answers the command already sent (the previous tick's),
+        whatever the MPC decides now; the MPC's first input takes effect only then, so the plan starts
+        from there (a Smith-predictor-style compensation of the dead time of (1)). ``x`` unchanged (the
+        same array) when tau = 0."""
+        maps = self._delay_maps.get(sub)
+        if maps is None:
+            return x
+        A, B, f = maps[mode]
+        return np.asarray(A @ x + B[:, 0] * self._u_sent[sub] + f)
 
     def _limit_force(self, ref: Reference, dt: float) -> Reference:
         """The mission's force reference, rate-limited to FORCE_RATE_N_S: a force step is a pitch step,
@@ -123,6 +149,11 @@ class HybridOnline:
         elif math.isfinite(x_lon[0]):
             x_lon[0] = min(x_lon[0], 0.0)  # FF domain x <= 0
         mode_aux = aux_mode(mode_lon)
+        if self._delay_maps:
+            x_lon = self.predict_delay("lon", x_lon, mode_lon)
+            if mode_lon is Mode.FF and math.isfinite(x_lon[0]):
+                x_lon[0] = min(x_lon[0], 0.0)  # FF domain again: a touch is sensed (guard map), not predicted
+            x_lat = self.predict_delay("lat", x_lat, mode_aux)
         ref = self._limit_force(inp.ref, inp.dt)
         r_lon = lon_reference(m, self.config, ref, x_lon, N)
         s_lon = self.lon.solve(x_lon, mode_lon, r_lon)
@@ -140,6 +171,9 @@ class HybridOnline:
         if not feasible:
             self.n_fallback += 1
         theta_r, phi_r = rotate_tilt(s_lon.u0, s_lat.u0, psi)
+        for sub, u0 in (("lon", s_lon.u0), ("lat", s_lat.u0)):
+            if math.isfinite(u0):
+                self._u_sent[sub] = float(u0)
         th_est = float(inp.x_lon[0 + 2]) if math.isfinite(inp.x_lon[2]) else 0.0
         ph_est = float(inp.x_lat[2]) if math.isfinite(inp.x_lat[2]) else 0.0
         tilt = max(math.cos(th_est) * math.cos(ph_est), math.cos(math.pi / 4) ** 2)
