@@ -21,7 +21,17 @@ import yaml
 
 from controllers.model import VehicleModel
 from hil.excitation import ExcitationCfg, ExcitationHook, schedule
-from hil.identify import AxisSignals, discrete_equivalent, etfe, fit_frf, identify
+from hil.identify import (
+    AxisSignals,
+    discrete_equivalent,
+    etfe,
+    fit_frf,
+    identify,
+    load_signals,
+    simulate,
+    vaf_pct,
+    write_params,
+)
 from hil.plant import AttitudeLoop
 from hil.recording import read_json, summary
 from hil.runner import Runner
@@ -198,13 +208,26 @@ def test_zero_lag_within_5_percent(runs: Runs) -> None:
 
 
 @pytest.mark.timeout(200)
-def test_default_lag_vaf(runs: Runs) -> None:
-    """Default rotor lag (12.5/25 ms): the loop is third order. Eq. (1) with a fitted dead time reaches
-    VAF >= 95 % on every axis; eq. (1) alone, with the fixed pipeline delay, stays near its ceiling (~90 %)."""
-    for fit in identify(runs.lag):
-        assert fit.with_delay.vaf_pct >= 95.0, fit.summary()
-        assert 0.005 < fit.with_delay.tau_s < 0.03  # of the order of the rotor time constants
-        assert fit.vaf_pct >= 85.0, fit.summary()
+def test_default_lag_vaf(runs: Runs, tmp_path: Path) -> None:
+    """Default rotor lag (12.5/25 ms): the loop is third order. The model written to the VehicleModel file,
+    eq. (1) with c = b and a fitted dead time, reaches VAF >= 95 % on every axis (re-simulated here from
+    the file's parameters); eq. (1) alone, with the fixed pipeline delay, stays near its ceiling (~90 %)."""
+    fits = identify(runs.lag)
+    params = tmp_path / "params.yaml"
+    write_params(fits, params, runs.lag)
+    model = VehicleModel.from_yaml(params)
+    sigs = {s.axis: s for s in load_signals(runs.lag)}
+    for fit in fits:
+        b, bd, c = model.attitude(fit.axis)
+        tau = model.dead_time(fit.axis)
+        assert (b, bd, c, tau) == pytest.approx(
+            (fit.written.b, fit.written.bd, fit.written.c, fit.written.tau_s), rel=1e-5
+        )
+        sig = sigs[fit.axis]
+        vaf = vaf_pct(sig.y, simulate(b, bd, c, sig.t, sig.u, sig.y[0], tau))
+        assert vaf >= 95.0 and vaf == pytest.approx(fit.written.vaf_pct, abs=0.05), fit.summary()
+        assert 0.005 < tau < model.Ts  # of the order of the rotor time constants, and loadable
+        assert fit.vaf_pct >= 85.0 and fit.written.vaf_pct > fit.vaf_pct, fit.summary()
 
 
 @pytest.mark.timeout(200)
@@ -233,12 +256,15 @@ def test_cli_writes_params_plots_and_table(runs: Runs, tmp_path: Path) -> None:
     side = json.loads(out.with_suffix(".fit.json").read_text())
     by_axis = {a["axis"]: a for a in side["axes"]}
     for axis in ("roll", "pitch", "yaw"):
-        assert model.attitude(axis) == pytest.approx(
-            (by_axis[axis]["b"], by_axis[axis]["bd"], by_axis[axis]["c"]), rel=1e-5
-        )
+        w = by_axis[axis]["written"]
+        assert model.attitude(axis) == pytest.approx((w["b"], w["bd"], w["c"]), rel=1e-5)
+        # zero rotor lag: no dead time to speak of (a fitted lead, tau < 0, is written as 0)
+        assert model.dead_time(axis) == pytest.approx(w["tau_s"], rel=1e-5, abs=1e-12)
+        assert 0.0 <= model.dead_time(axis) < 1e-3
         png = tmp_path / "plots" / f"bode_{axis}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
-    assert "# roll: coherence mean" in out.read_text()
+    text = out.read_text()
+    assert "# roll: coherence mean" in text and "#   eq. (1) alone (no dead time): b " in text
 
 
 @pytest.mark.timeout(200)
@@ -263,26 +289,25 @@ def test_missing_and_non_mcap_files(tmp_path: Path) -> None:
 # -- closed loop with the identified parameters --------------------------------------------------------
 @pytest.mark.timeout(200)
 def test_dock_wall_passes_with_identified_parameters(runs: Runs, tmp_path: Path) -> None:
-    """Identify on the default-lag plant (the one dock_wall flies), hand the file to the controller
-    through the scenario's controller_model key, and dock."""
+    """Identify on the default-lag plant (the one dock_wall flies), hand the file (eq. (1) with a dead time,
+    which the hybrid controller compensates) to the controller through the scenario's controller_model key,
+    and dock: every dock_wall check passes."""
     params = tmp_path / "params.yaml"
     assert hil("identify", str(runs.lag), "--out", str(params)).returncode == 0
+    assert VehicleModel.from_yaml(params).dead_time("pitch") > 0.0  # the compensation is in play
     data = yaml.safe_load((SCENARIOS / "dock_wall.yaml").read_text())
     data["controller_model"] = "params.yaml"  # relative to the scenario file
     sc = tmp_path / "dock_wall_identified.yaml"
     sc.write_text(yaml.safe_dump(data))
     res = hil("run", str(sc), "--out", str(tmp_path / "runs"), "-q")
-    assert res.returncode in (0, 1), res.stdout + res.stderr
     (rec,) = sorted((tmp_path / "runs").glob("*.mcap"))
     cmd = summary(rec).metadata["run"]["controller_command"]
     assert f"--model {params.resolve()}" in cmd
-    failed = {c["name"]: c["measured"] for _, c in read_json(rec, "/test/assertions") if not c["passed"]}
-    assert set(failed) <= {"min_force_in_contact"}, failed
-    if failed:
-        # Known, reported: eq. (1) alone fits the default-lag loop at ~90 % VAF (b_d 35 vs 60 1/s), and with
-        # that model the docking bounce re-contacts below rule (11)'s 0.2 N (measured 0.096 N) now that the
-        # rule is checked on every sample in contact. Every other dock_wall check passes.
-        pytest.xfail(f"rule (11) at the docking bounce with the identified model: {failed}")
+    checks = {c["name"]: c for _, c in read_json(rec, "/test/assertions")}
+    assert set(checks) == {c["type"] for c in data["checks"]}
+    failed = {n: c["measured"] for n, c in checks.items() if not c["passed"]}
+    assert not failed, failed
+    assert res.returncode == 0, res.stdout + res.stderr
 
 
 @pytest.mark.timeout(10)
