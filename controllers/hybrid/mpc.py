@@ -263,6 +263,10 @@ class _SequenceQP:
             eqa[~nz],
         )
         self.A = A[nz]
+        # daqp gets the rows scaled to unit norm: guard rows have |A_i| ~ 3e-5, and unscaled they made its
+        # solution miss the optimum by up to 0.03 rad on 1 % of states (same feasible set, same optimum)
+        self._row_scale = 1.0 / np.linalg.norm(self.A, axis=1)
+        self._A_unit = self.A * self._row_scale[:, None]
         self.Gx = (Hbig @ Sx)[nz]
         self.g0 = (hbig - Hbig @ sc)[nz]
         self.Pg = Pbig[nz]
@@ -311,8 +315,8 @@ class _SequenceQP:
         const = float(r @ self.Qbar @ r + ur @ (self.Rvec * ur))
         rhs = self.g0 + self.Pg @ pvec - self.Gx @ x0
         if self.solver == "daqp":
-            lo, up = self._bounds(rhs, -_INF)
-            U, _, flag, _ = daqp.solve(self.H, f, self.A, up, lo, self.sense)
+            lo, up = self._bounds(rhs * self._row_scale, -_INF)
+            U, _, flag, _ = daqp.solve(self.H, f, self._A_unit, up, lo, self.sense)
             if flag != 1:
                 return False, math.inf, np.zeros(self.N)
             U = np.asarray(U, dtype=float)
