@@ -405,9 +405,10 @@ def fit_written(frf: Frf, sig: AxisSignals, tau_start_s: float) -> DelayFit:
 
     c = b: with c free the dead-time fit trades the static gain for the phase above ~1 Hz (c/b 0.81 on
     the default-lag plant, where the loop's gain is 1: |G| is 0.96 at 0.47 Hz and the zero-lag fit gives
-    c/b = 0.999), and a force controller's steady pitch goes as b/c (measured: press_wall force RMSE
-    0.135 N with c free, 0.032 N with c = b, dock_wall seed 1, no compensation). tau >= 0: the controller's model has no lead; a negative
-    fitted tau (the plant integrator's half-step lead, zero rotor lag) is refitted at tau = 0."""
+    c/b = 0.999), and a force controller's steady pitch goes as b/c (measured on press_wall, seed 1, no
+    dead-time compensation: force RMSE 0.135 N with c free, 0.032 N with c = b). tau >= 0: the
+    controller's model has no lead; a negative fitted tau (the plant integrator's half-step lead, zero
+    rotor lag) is refitted at tau = 0."""
     b, bd, c, tau = fit_frf(frf, tau_start_s, fit_delay=True, unit_gain=True)
     if tau < 0.0:
         b, bd, c, tau = fit_frf(frf, 0.0, unit_gain=True)
