@@ -14,7 +14,8 @@ from controllers.base import ControlInput, Reference
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.bench_explicit import verify_explicit
 from controllers.hybrid.controller import HybridOnline
-from controllers.hybrid.explicit import BuildOptions, HybridExplicit, table_traversal
+from controllers.hybrid.explicit import BuildOptions, HybridExplicit, sample_envelope, table_traversal
+from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD
 from controllers.hybrid.mpc import build_specs
 from controllers.hybrid.tables import TableError, build_tables, header_path, load_tables
 from controllers.model import VehicleModel
@@ -25,7 +26,7 @@ MODEL = VehicleModel.from_mapping({"N": N})
 
 @pytest.fixture(scope="module")
 def table(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("tables") / f"hybrid_explicit_N{N}.npz"
+    out = tmp_path_factory.mktemp("tables") / f"hybrid_explicit_N{N}.npz.zst"
     build_tables(out, MODEL, None, N, BuildOptions(n_check=300, max_rounds=5), workers=2, command="test")
     return out
 
@@ -49,6 +50,13 @@ def test_algorithm1_out_of_domain_keeps_previous_input(table: Path) -> None:
     theta = np.zeros(t.T.shape[1])
     assert table_traversal(t, zeta, theta, 0.123) == (0.123, False, -1)
     assert t.lookup(zeta, theta, 0.123) == (0.123, False, -1)
+    # the compiled kernel: a v whose reference is off the table's manifold, and one on it with no region
+    assert t.evaluate(t.v_c + 1.0, -1, 0.123)[1] == STATUS_OFF_MANIFOLD
+    specs = build_specs(MODEL)
+    x0, mref = sample_envelope(t.spec, MODEL, specs.config, N, np.random.default_rng(0))
+    x0[0] = 5.0  # 5 m behind the wall: on the manifold, outside every region
+    assert t.parameters(x0, mref) is not None
+    assert t.evaluate(np.concatenate([x0, t.layout.vec(mref)]), -1, 0.123) == (0.123, 0, -1)
 
 
 def test_controller_matches_online_at_hover(table: Path) -> None:
@@ -99,4 +107,4 @@ def test_mismatched_problem_is_refused(table: Path, tmp_path: Path) -> None:
     with pytest.raises(TableError, match="fingerprint"):
         load_tables(other, build_specs(MODEL))
     with pytest.raises(TableError, match="missing"):
-        load_tables(tmp_path / "nothing.npz", build_specs(MODEL))
+        load_tables(tmp_path / "nothing.npz.zst", build_specs(MODEL))

@@ -15,9 +15,9 @@ parameter-only term) and refuses otherwise. Regions and laws are in zeta; the co
 Y_s is per sequence in theta: Q_r = Z_theta' Q^zeta_r Z_theta + Y_s (stored factored).
 
 Lookup. ``table_traversal`` is Algorithm 1 as printed (every region in order, minimum cost, tie-break on
-u' R_p u, previous input and an out-of-domain flag when no region holds the state). ``Table.lookup`` gives
-the same answer through an axis-aligned k-d tree over the regions' bounding boxes (leaves list the
-candidate regions of every sequence) and a vectorised exact test of the leaf's candidates.
+u' R_p u, previous input and an out-of-domain flag when no region holds the state). ``Table.evaluate``
+gives the same answer through one hyperplane search tree per partition (search_tree.py) and a compiled
+kernel (lookup_kernel.py) that tests the leaf's regions exactly and runs Algorithm 1's comparison.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 from controllers.base import ControlInput, ControlOutput, Reference
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.controller import HybridOnline
+from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD, KernelTable, pack, run
 from controllers.hybrid.mpc import (
     DEFAULT_SOLVER,
     HybridMPC,
@@ -49,14 +50,12 @@ from controllers.hybrid.mpc import (
 )
 from controllers.hybrid.mpqp import MPQP, CriticalRegion, solve_mpqp
 from controllers.hybrid.parametric import RawQP, RefLayout, raw_qp
+from controllers.hybrid.search_tree import SearchTrees, build_search_trees
 from controllers.model import VehicleModel
 
 SUBSYSTEMS = ("lon", "lat", "alt")
 TIE_TOL = 1e-9  # relative cost tie tolerance, the same as HybridMPC.solve
 INSIDE_TOL = 1e-8  # region membership tolerance on H^r zeta <= K^r (unit rows, zeta units)
-WARM_MARGIN = 1e-7  # a warm-start hit must be this deep inside its region (no neighbour within INSIDE_TOL)
-WARM_GLOBAL = 3  # this many partitions missed by the warm start: search them through the whole-table tree
-N_SCREEN = 2  # screening rows per candidate region and k-d leaf (the rows rejecting most of the leaf cell)
 MANIFOLD_TOL = 1e-6  # max |v - v_c - T theta| (relative) for a reference to be on the table's manifold
 
 
@@ -352,12 +351,13 @@ class Table:
     Qz: np.ndarray
     fz: np.ndarray
     gz: np.ndarray
-    bbox_lo: np.ndarray
-    bbox_hi: np.ndarray
     u_max: float
     R_p: float
+    bbox_lo: np.ndarray | None = None  # bounding boxes (build only; the files do not keep them)
+    bbox_hi: np.ndarray | None = None
     complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
-    _fast: _FastIndex | None = None
+    trees: SearchTrees | None = None  # one search tree per partition (built with the table)
+    _kernel: KernelTable | None = None
     last_hits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
@@ -384,75 +384,59 @@ class Table:
         return float(zeta @ self.Qz[r] @ zeta + self.fz[r] @ zeta + self.gz[r] + seq_cost)
 
     # --- lookups ---------------------------------------------------------------------------------------
-    def fast(self) -> _FastIndex:
-        """Padded region arrays, per-partition and whole-table k-d trees with screening rows (lazy)."""
-        if self._fast is None:
-            self._fast = _FastIndex(self)
-        return self._fast
+    def index(self, workers: int = 1) -> SearchTrees:
+        """The partitions' search trees (built here when the table has none)."""
+        if self.trees is None:
+            self.trees = build_search_trees(
+                self.Hc, self.Kc, self.ptr, self.part, self.bbox_lo, self.bbox_hi, workers=workers
+            )
+            self._kernel = None
+        return self.trees
 
-    def new_warm(self) -> np.ndarray:
-        """A warm-start state for :meth:`lookup` / :meth:`lookup_partition`: no region per partition."""
-        return np.full(self.seq_index.size, -1, dtype=np.int64)
+    def kernel(self) -> KernelTable:
+        """The table in the compiled kernel's layout (packed on first use)."""
+        if self._kernel is None:
+            self._kernel = pack(
+                self.Zv, self.T, self.v_c, self.Hc, self.Kc, self.ptr, self.FU[:, 0], self.GU[:, 0],
+                self.Qz, self.fz, self.gz, self.part, self.Y, self.y, self.y0, self.index(), self.u_max, self.R_p,
+            )  # fmt: skip
+        return self._kernel
 
-    def lookup_partition(
-        self,
-        zeta: np.ndarray,
-        part: int,
-        u_prev: float,
-        theta: np.ndarray | None = None,
-        warm: np.ndarray | None = None,
-    ) -> tuple[float, bool, int]:
-        """Algorithm 1 restricted to one partition, through its own k-d tree (same input as the loop).
-
-        ``warm`` (from :meth:`new_warm`, updated in place) holds the region that contained the previous
-        state: if the state is inside it by more than WARM_MARGIN, it is the partition's only region there
-        (regions of one partition do not overlap), else the partition is searched.
-        """
-        fx = self.fast()
-        if warm is not None:
-            r = int(warm[part])
-            if r >= 0 and float((fx.Hp[r] @ zeta - fx.Kp[r]).max()) <= -WARM_MARGIN:
-                self.last_hits = fx.one[r]
-                return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
-        hit = fx.search_warm(zeta, np.array([part]), warm)
-        self.last_hits = hit
-        if hit.size == 0:
-            return u_prev, False, -1
-        if hit.size == 1:
-            r = int(hit[0])
-            return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
-        th = np.zeros(self.T.shape[1]) if theta is None else theta
-        return self._choose(hit, zeta, th, u_prev)
+    def evaluate(self, v: np.ndarray, part: int, u_prev: float) -> tuple[float, int, int]:
+        """Indexed Algorithm 1 from v = [x0; vec(mref)]: (u0, status, region), the same as
+        ``table_traversal`` at this v's parameters. status: 1 a region holds the state, 0 none does
+        (u0 = u_prev), STATUS_OFF_MANIFOLD the reference is not the table's. ``part``: the one
+        partition to search, -1 for all. ``last_hits``: the regions holding the state."""
+        k = self.kernel()
+        u, status, r, nh = run(k, v, part, u_prev, INSIDE_TOL, TIE_TOL, MANIFOLD_TOL)
+        self.last_hits = k.hits[:nh].copy()
+        return u, status, r
 
     def lookup(
-        self,
-        zeta: np.ndarray,
-        theta: np.ndarray,
-        u_prev: float,
-        part_mask: np.ndarray | None = None,
-        warm: np.ndarray | None = None,
+        self, zeta: np.ndarray, theta: np.ndarray, u_prev: float, part_mask: np.ndarray | None = None
     ) -> tuple[float, bool, int]:
-        """Indexed Algorithm 1: (u0, in_domain, region) — same result as ``table_traversal``.
-
-        Each partition is located on its own (warm region first, see :meth:`lookup_partition`), or all
-        missed partitions at once through the whole-table tree when WARM_GLOBAL or more missed; then the
-        hits go through Algorithm 1's comparison.
-        """
-        fx = self.fast()
-        parts = fx.all_parts if part_mask is None else np.flatnonzero(part_mask)
-        hit = fx.search_warm(zeta, parts, warm)
-        self.last_hits = hit
-        if hit.size == 0:
+        """Indexed Algorithm 1 at given parameters (zeta, theta), through the same search trees as
+        :meth:`evaluate`, in Python: (u0, in_domain, region)."""
+        trees = self.index()
+        parts = range(self.seq_index.size) if part_mask is None else np.flatnonzero(part_mask)
+        cand = np.concatenate([trees.locate(zeta, int(p)) for p in parts] + [np.zeros(0, dtype=np.int64)])
+        hit = [
+            int(r)
+            for r in cand
+            if np.all(
+                self.Hc[self.ptr[r] : self.ptr[r + 1]] @ zeta
+                <= self.Kc[self.ptr[r] : self.ptr[r + 1]] + INSIDE_TOL
+            )
+        ]
+        self.last_hits = np.array(sorted(hit), dtype=np.int64)
+        if not hit:
             return u_prev, False, -1
-        if hit.size == 1 and part_mask is not None:
-            r = int(hit[0])
-            return _clip(float(self.FU[r, 0] @ zeta + self.GU[r, 0]), self.u_max), True, r
-        return self._choose(hit, zeta, theta, u_prev)
+        return self._choose(self.last_hits, zeta, theta, u_prev)
 
     def _choose(
         self, hit: np.ndarray, zeta: np.ndarray, theta: np.ndarray, u_prev: float
     ) -> tuple[float, bool, int]:
-        """Algorithm 1's comparison over ``hit`` (sorted region ids); a clear minimum is taken directly."""
+        """Algorithm 1's comparison over ``hit`` (sorted region ids)."""
         sc = self.seq_costs(theta)
         us = self.FU[hit, 0] @ zeta + self.GU[hit, 0]
         Js = (
@@ -461,14 +445,6 @@ class Table:
             + self.gz[hit]
             + sc[self.part[hit]]
         )
-        if hit.size > 1:
-            o = np.argpartition(Js, 1)[:2]
-            j0, j1 = (int(o[0]), int(o[1])) if Js[o[0]] <= Js[o[1]] else (int(o[1]), int(o[0]))
-            a, b = float(Js[j0]), float(Js[j1])
-            # gap above both tie tolerances: the loop takes j0 whatever the order (it replaces any J_min
-            # >= b on meeting j0, and nothing after is within a tie of a)
-            if b - a > 2.0 * TIE_TOL * (2.0 + abs(a) + abs(b)):
-                return _clip(float(us[j0]), self.u_max), True, int(hit[j0])
         return _select(hit, us, Js, u_prev, self.u_max, self.R_p)
 
 
@@ -526,191 +502,6 @@ def table_traversal(
     if found < 0:
         return u_prev, False, -1
     return _clip(u_opt, table.u_max), True, found
-
-
-class _KDIndex:
-    """Axis-aligned k-d tree over the regions' bounding boxes; each leaf lists its candidate regions and
-    keeps, per candidate, the N_SCREEN rows that reject most of the leaf's cell (sampled), stacked."""
-
-    def __init__(
-        self,
-        table: Table,
-        Hp: np.ndarray,
-        Kp: np.ndarray,
-        ids: np.ndarray | None = None,
-        leaf_size: int = 12,
-        max_depth: int = 40,
-        n_sample: int = 24,
-    ) -> None:
-        lo, hi = table.bbox_lo, table.bbox_hi
-        d = lo.shape[1]
-        self.dim: list[int] = []
-        self.thr: list[float] = []
-        self.left: list[int] = []
-        self.right: list[int] = []
-        self.leaf: list[int] = []  # node -> leaf number or -1
-        self.leaves: list[np.ndarray] = []
-        cells: list[tuple[np.ndarray, np.ndarray]] = []
-        box_lo = np.array(table.spec.lo, float)
-        box_hi = np.array(table.spec.hi, float)
-        scale = np.maximum(box_hi - box_lo, 1e-12)
-
-        def build(ids: np.ndarray, clo: np.ndarray, chi: np.ndarray, depth: int) -> int:
-            node = len(self.dim)
-            self.dim.append(-1)
-            self.thr.append(0.0)
-            self.left.append(-1)
-            self.right.append(-1)
-            self.leaf.append(-1)
-            best: tuple[float, int, float, np.ndarray, np.ndarray] | None = None
-            if ids.size > leaf_size and depth < max_depth:
-                for k in np.argsort(-(chi - clo) / scale)[: min(d, 4)]:
-                    c = 0.5 * (np.clip(lo[ids, k], clo[k], chi[k]) + np.clip(hi[ids, k], clo[k], chi[k]))
-                    t = float(np.median(c))
-                    if not (clo[k] < t < chi[k]):
-                        continue
-                    li = ids[lo[ids, k] <= t]
-                    ri = ids[hi[ids, k] >= t]
-                    worst = max(li.size, ri.size)
-                    if worst < 0.9 * ids.size and (best is None or worst < best[0]):
-                        best = (worst, int(k), t, li, ri)
-            if best is None:
-                self.leaf[node] = len(self.leaves)
-                self.leaves.append(np.sort(ids))
-                cells.append((clo, chi))
-                return node
-            _, k, t, li, ri = best
-            self.dim[node] = k
-            self.thr[node] = t
-            chi_l = chi.copy()
-            chi_l[k] = t
-            clo_r = clo.copy()
-            clo_r[k] = t
-            self.left[node] = build(li, clo, chi_l, depth + 1)
-            self.right[node] = build(ri, clo_r, chi, depth + 1)
-            return node
-
-        build(np.arange(table.n_regions) if ids is None else ids, box_lo.copy(), box_hi.copy(), 0)
-        # screening rows: per leaf and candidate, greedily the rows violated at most sample points of the
-        # leaf's cell (only a filter: survivors get the full test, so the choice never changes a result)
-        rng = np.random.default_rng(0)
-        ns = min(N_SCREEN, Hp.shape[1])
-        self.scr_H: list[np.ndarray] = []
-        self.scr_K: list[np.ndarray] = []
-        for ids_l, (clo, chi) in zip(self.leaves, cells, strict=True):
-            P = rng.uniform(clo, chi, size=(n_sample, d))
-            sh = np.zeros((ids_l.size, ns, d))
-            sk = np.zeros((ids_l.size, ns))
-            for a in range(0, ids_l.size, 256):
-                blk = ids_l[a : a + 256]
-                V = np.einsum("crd,md->crm", Hp[blk], P) - Kp[blk][:, :, None] > INSIDE_TOL  # (c, R, m)
-                alive = np.ones((blk.size, n_sample), dtype=bool)
-                ar = np.arange(blk.size)
-                for j in range(ns):
-                    cnt = np.einsum("crm,cm->cr", V.astype(np.int32), alive.astype(np.int32))
-                    best_r = np.argmax(cnt, axis=1)
-                    sh[a : a + blk.size, j] = Hp[blk, best_r]
-                    sk[a : a + blk.size, j] = Kp[blk, best_r]
-                    alive &= ~V[ar, best_r]
-            self.scr_H.append(np.ascontiguousarray(sh.reshape(-1, d)))
-            self.scr_K.append(sk.reshape(-1))
-        self.ns = ns
-
-    def leaf_of(self, zeta: np.ndarray) -> int:
-        """Number of the leaf whose cell holds zeta."""
-        z = zeta.tolist()
-        node = 0
-        dim, thr, left, right, leaf = self.dim, self.thr, self.left, self.right, self.leaf
-        while leaf[node] < 0:
-            node = left[node] if z[dim[node]] <= thr[node] else right[node]
-        return leaf[node]
-
-    def candidates(self, zeta: np.ndarray) -> np.ndarray:
-        """Candidate regions for zeta (those whose bounding box may contain it)."""
-        return self.leaves[self.leaf_of(zeta)]
-
-    def screened(self, zeta: np.ndarray) -> np.ndarray:
-        """The leaf's candidates that pass their screening rows at zeta (a superset of the hits)."""
-        lf = self.leaf_of(zeta)
-        ids = self.leaves[lf]
-        if ids.size == 0:
-            return ids
-        v = (self.scr_H[lf] @ zeta - self.scr_K[lf]).reshape(ids.size, self.ns)
-        return ids[v.max(axis=1) <= INSIDE_TOL]
-
-
-class _FastIndex:
-    """Point location for one table: padded H/K per region, one k-d tree per partition and one over all."""
-
-    def __init__(self, table: Table) -> None:
-        cnt = np.diff(table.ptr)
-        n, d = table.n_regions, table.Hc.shape[1]
-        R = int(cnt.max()) if n else 1
-        Hp = np.zeros((n, R, d))
-        Kp = np.zeros((n, R))  # padding rows 0 <= 0 hold everywhere
-        row_in = np.arange(table.Hc.shape[0]) - np.repeat(table.ptr[:-1], cnt)
-        reg_of = np.repeat(np.arange(n), cnt)
-        Hp[reg_of, row_in] = table.Hc
-        Kp[reg_of, row_in] = table.Kc
-        self.Hp, self.Kp = Hp, Kp
-        self.part = table.part
-        self.all_parts = np.arange(table.seq_index.size)
-        self.one = np.arange(n, dtype=np.int64)[:, None]  # one[r]: the id array [r] without allocation
-        self._table = table
-        self._part_tree: dict[int, _KDIndex] = {}
-        self._global: _KDIndex | None = None
-
-    def part_tree(self, p: int) -> _KDIndex:
-        """k-d tree of partition p (built on first use)."""
-        t = self._part_tree.get(p)
-        if t is None:
-            t = self._part_tree[p] = _KDIndex(self._table, self.Hp, self.Kp, np.flatnonzero(self.part == p))
-        return t
-
-    def global_tree(self) -> _KDIndex:
-        """k-d tree over every region of the table (built on first use)."""
-        if self._global is None:
-            self._global = _KDIndex(self._table, self.Hp, self.Kp)
-        return self._global
-
-    def exact(self, cand: np.ndarray, zeta: np.ndarray) -> np.ndarray:
-        """The regions of ``cand`` whose H zeta <= K + INSIDE_TOL holds."""
-        if cand.size == 0:
-            return cand
-        v = self.Hp[cand] @ zeta - self.Kp[cand]
-        return cand[v.max(axis=1) <= INSIDE_TOL]
-
-    def search_warm(self, zeta: np.ndarray, parts: np.ndarray, warm: np.ndarray | None) -> np.ndarray:
-        """Sorted ids of every region of ``parts`` holding zeta; ``warm`` (per partition) updated."""
-        if warm is None:
-            missed = parts
-            found = np.zeros(0, dtype=np.int64)
-        else:
-            w = warm[parts]
-            ok = w >= 0
-            found = np.zeros(0, dtype=np.int64)
-            if np.any(ok):
-                wi = w[ok]
-                deep = (self.Hp[wi] @ zeta - self.Kp[wi]).max(axis=1) <= -WARM_MARGIN
-                found = wi[deep]
-                missed = np.concatenate([parts[~ok], parts[ok][~deep]])
-            else:
-                missed = parts
-        if missed.size == 0:
-            return np.sort(found)
-        if missed.size >= WARM_GLOBAL and missed.size > 1:
-            cand = self.global_tree().screened(zeta)
-            if missed.size < parts.size or parts.size < self.all_parts.size:
-                sel = np.zeros(self.all_parts.size, dtype=bool)
-                sel[missed] = True
-                cand = cand[sel[self.part[cand]]]
-            hit = self.exact(cand, zeta)
-        else:
-            hs = [self.exact(self.part_tree(int(p)).screened(zeta), zeta) for p in missed]
-            hit = hs[0] if len(hs) == 1 else np.concatenate(hs)
-        if warm is not None and hit.size:
-            warm[self.part[hit]] = hit  # one of the hits per partition (any is a region holding zeta)
-        return np.sort(np.concatenate([found, hit])) if found.size else np.sort(hit)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -926,12 +717,10 @@ class ExplicitMPC:
     reference was off the table's manifold; the online MPC answered), ``n_partial_online`` (a partition
     the build left incomplete had no region at the state, so that one sequence was solved online),
     ``last_in_domain``.
-    ``method`` 'indexed' (k-d index) or 'sequential' (Algorithm 1 loop).
+    ``method`` 'indexed' (search trees and the compiled kernel) or 'sequential' (Algorithm 1 loop).
     """
 
-    def __init__(
-        self, online: HybridMPC, tables: dict[Mode, Table], method: str = "indexed", warm_start: bool = True
-    ) -> None:
+    def __init__(self, online: HybridMPC, tables: dict[Mode, Table], method: str = "indexed") -> None:
         if method not in ("indexed", "sequential"):
             raise ValueError(f"unknown lookup method {method!r}")
         self.online = online
@@ -939,31 +728,20 @@ class ExplicitMPC:
         self.sequences = online.sequences
         self.tables = tables
         self.method = method
-        self.warm_start = warm_start
         self.u_prev = 0.0
         self.n_out_of_domain = 0
         self.n_partial_online = 0  # steps where a truncated partition's sequence was solved online
         self.last_in_domain = True
         self.last_region = -1
-        self._masks: dict[tuple[Mode, int], np.ndarray] = {}
         self._parts: dict[tuple[Mode, int], int] = {}
-        self._warm: dict[Mode, np.ndarray] = {}
-        self._all_complete = {m: t.complete is None or bool(np.all(t.complete)) for m, t in tables.items()}
+        # partitions the build left incomplete (time cap), per table: checked on every lookup, so as lists
+        self._open = {
+            m: [] if t.complete is None else np.flatnonzero(~t.complete.astype(bool)).tolist()
+            for m, t in tables.items()
+        }
         for m, t in tables.items():
             for j, si in enumerate(t.seq_index):
                 self._parts[(m, int(si))] = j
-                mask = np.zeros(t.seq_index.size, dtype=bool)
-                mask[j] = True
-                self._masks[(m, int(si))] = mask
-
-    def _warm_of(self, mode: Mode) -> np.ndarray | None:
-        """Warm-start state of the table of ``mode`` (None when warm start is off)."""
-        if not self.warm_start:
-            return None
-        w = self._warm.get(mode)
-        if w is None:
-            w = self._warm[mode] = self.tables[mode].new_warm()
-        return w
 
     def law(
         self, x0: np.ndarray, mode: Mode, ref: MPCReference, sequence_index: int | None = None
@@ -972,31 +750,34 @@ class ExplicitMPC:
         t = self.tables.get(mode)
         if t is None:
             return self.u_prev, False, -1, -1
-        par = t.parameters(x0, ref)
-        if par is None:
-            return self.u_prev, False, -1, -1
-        zeta, theta = par
-        mask = None
+        part = -1
         if sequence_index is not None:
-            mask = self._masks.get((mode, sequence_index))
-            if mask is None:
+            part = self._parts.get((mode, sequence_index), -2)
+            if part == -2:
                 return self.u_prev, False, -1, -1
-        if self.method == "indexed" and mask is not None:
-            part = self._parts[(mode, sequence_index)]  # type: ignore[index]
-            u, ok, r = t.lookup_partition(zeta, part, self.u_prev, theta, self._warm_of(mode))
-        elif self.method == "indexed":
-            u, ok, r = t.lookup(zeta, theta, self.u_prev, None, self._warm_of(mode))
+        if self.method == "indexed":
+            u, status, r = t.evaluate(np.concatenate([x0, t.layout.vec(ref)]), part, self.u_prev)
+            if status == STATUS_OFF_MANIFOLD:
+                return self.u_prev, False, -1, -1
+            ok = status == 1
         else:
-            u, ok, r = table_traversal(t, zeta, theta, self.u_prev, mask)
-        if not self._all_complete[mode] and t.complete is not None:
+            par = t.parameters(x0, ref)
+            if par is None:
+                return self.u_prev, False, -1, -1
+            mask = None
+            if part >= 0:
+                mask = np.zeros(t.seq_index.size, dtype=bool)
+                mask[part] = True
+            u, ok, r = table_traversal(t, par[0], par[1], self.u_prev, mask)
+        open_parts = self._open[mode]
+        if open_parts:
             # a truncated partition (build time cap) without a region here may still hold the optimum:
             # solve that one sequence online and compare full costs (same selection as HybridMPC.solve)
-            open_parts = np.flatnonzero(~t.complete.astype(bool))
-            if mask is not None:
-                open_parts = open_parts[mask[open_parts]]
-            missing = open_parts[~np.isin(open_parts, t.part[t.last_hits])]
-            if missing.size:
+            held = set(t.part[t.last_hits].tolist())
+            missing = [p for p in open_parts if p not in held and part in (-1, p)]
+            if missing:
                 self.n_partial_online += 1
+                zeta, theta = t.parameters(x0, ref)  # type: ignore[misc]  # on the manifold (checked above)
                 best_J = t.region_cost(r, zeta, float(t.seq_costs(theta)[t.part[r]])) if ok else math.inf
                 best_u = u
                 for pj in missing:
@@ -1056,7 +837,7 @@ class ExplicitMPC:
 class HybridExplicit(HybridOnline):
     """Explicit hybrid MPC controller (name "hybrid-explicit"): the shipped tables, online fallback.
 
-    Loads ``controllers/data/hybrid_explicit_N<N>.npz`` (or ``table_path``); refuses (TableError, one line
+    Loads ``controllers/data/hybrid_explicit_N<N>.npz.zst`` (or ``table_path``); refuses (TableError, one line
     naming the file and the mismatch) a table whose problem description or checksum does not match.
     Reports ``out_of_domain`` (1 when a subsystem fell back to the online solve this tick) and counters.
     """
@@ -1078,6 +859,10 @@ class HybridExplicit(HybridOnline):
         self.table_path = str(path)
         self.online = {"lon": self.lon, "lat": self.lat, "alt": self.alt}
         self.explicit = {s: ExplicitMPC(self.online[s], tables[s], method) for s in SUBSYSTEMS}
+        for by_mode in tables.values():
+            for t in by_mode.values():
+                # pack and compile (or load the cached kernel) now, not within the first tick's deadline
+                t.evaluate(t.v_c, -1, 0.0)
         self.lon, self.lat, self.alt = self.explicit["lon"], self.explicit["lat"], self.explicit["alt"]  # type: ignore[assignment]
 
     def step(self, inp: ControlInput) -> ControlOutput:

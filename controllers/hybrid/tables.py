@@ -1,9 +1,11 @@
 """Explicit-law table files: build (both cores), save, load with problem-description and checksum checks.
 
-A table set is two files under ``controllers/data/``: ``hybrid_explicit_N<N>.npz`` (compressed arrays,
-``<sub>_<mode>/<field>``) and ``hybrid_explicit_N<N>.json`` (the header: format version, model
+A table set is two files under ``controllers/data/``: ``hybrid_explicit_N<N>.npz.zst`` (an .npz of the
+arrays ``<sub>_<mode>/<field>``, zstd-compressed) and ``hybrid_explicit_N<N>.json`` (the header: format version, model
 parameters, MPC config, horizon, envelope boxes, sequences, parameter names, build command and
-statistics, the sha256 of the .npz and a fingerprint of the problem). The fingerprint hashes mpc.py's
+statistics, the sha256 of the .npz and a fingerprint of the problem). Each table carries its partitions'
+search trees (``<sub>_<mode>/tree_<field>``, search_tree.py); ``hil-controller build --index-only``
+recomputes them for an existing file without redoing the mp-QPs. The fingerprint hashes mpc.py's
 QP data of every sequence (float32-rounded) and its reference functions at seeded envelope points, so
 a re-tune of mpc.py, controller parameters or the model makes the shipped table refuse to load.
 """
@@ -21,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zstandard
 
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.explicit import (
@@ -39,10 +42,11 @@ from controllers.hybrid.explicit import (
 )
 from controllers.hybrid.mpc import HybridSpecs, MPCConfig, _SequenceQP, build_specs, mode_sequences
 from controllers.hybrid.parametric import raw_qp
+from controllers.hybrid.search_tree import SearchTrees
 from controllers.model import VehicleModel
 
 log = logging.getLogger("hil-controller.build")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: with the partitions' search trees
 DATA_DIR = Path(__file__).resolve().parents[1] / "data"
 _FIELDS = (
     "Zv",
@@ -61,10 +65,9 @@ _FIELDS = (
     "Qz",
     "fz",
     "gz",
-    "bbox_lo",
-    "bbox_hi",
     "complete",
 )
+_TREE_FIELDS = ("roots", "plane", "child", "leaf_ptr", "leaf_ids", "screen")
 
 
 class TableError(ValueError):
@@ -72,13 +75,14 @@ class TableError(ValueError):
 
 
 def default_table_path(N: int) -> Path:
-    """controllers/data/hybrid_explicit_N<N>.npz."""
-    return DATA_DIR / f"hybrid_explicit_N{N}.npz"
+    """controllers/data/hybrid_explicit_N<N>.npz.zst."""
+    return DATA_DIR / f"hybrid_explicit_N{N}.npz.zst"
 
 
 def header_path(path: str | Path) -> Path:
-    """The JSON header next to a table file."""
-    return Path(path).with_suffix(".json")
+    """The JSON header next to a table file (x.npz.zst, x.npz -> x.json)."""
+    p = Path(path)
+    return p.with_name(p.name.removesuffix(".zst").removesuffix(".npz") + ".json")
 
 
 def problem_fingerprint(specs: HybridSpecs, N: int) -> str:
@@ -116,22 +120,18 @@ def problem_fingerprint(specs: HybridSpecs, N: int) -> str:
 
 
 def _pack(name: str, a: np.ndarray) -> np.ndarray:
-    """File form of a table field: only the first input of the U law (the full law is ~16 MB at N = 10),
-    the upper triangle of the symmetric Q_r, float32 bounding boxes rounded outwards (still containing)."""
+    """File form of a table field: only the first input of the U law (the full law is ~16 MB at N = 10)
+    and the upper triangle of the symmetric Q_r."""
     if name in ("FU", "GU"):
         return np.ascontiguousarray(a[:, :1])
     if name == "Qz":
         iu = np.triu_indices(a.shape[1])
         return np.ascontiguousarray(a[:, iu[0], iu[1]])
-    if name == "bbox_lo":
-        return np.nextafter(a.astype(np.float32), np.float32(-np.inf))
-    if name == "bbox_hi":
-        return np.nextafter(a.astype(np.float32), np.float32(np.inf))
     return a
 
 
 def _unpack(name: str, a: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`_pack` (bounding boxes back to float64, Q_r symmetric)."""
+    """Inverse of :func:`_pack` (Q_r symmetric)."""
     if name == "Qz":
         m = a.shape[1]
         d = int(round((np.sqrt(8 * m + 1) - 1) / 2))
@@ -140,8 +140,6 @@ def _unpack(name: str, a: np.ndarray) -> np.ndarray:
         Q[:, iu[0], iu[1]] = a
         Q[:, iu[1], iu[0]] = a
         return Q
-    if name in ("bbox_lo", "bbox_hi"):
-        return a.astype(np.float64)
     return a
 
 
@@ -215,21 +213,10 @@ def build_tables(
         ps = sorted(parts[ts.key], key=lambda p: p.seq_index)
         tables[ts.key] = (ts, assemble_table(ts, getattr(specs, ts.subsystem), mans[ts.key], ps), ps)
     seconds = time.perf_counter() - t0
-    arrays: dict[str, np.ndarray] = {}
-    for key, (_, tab, _) in tables.items():
-        for f in _FIELDS:
-            arrays[f"{key.replace('/', '_')}/{f}"] = _pack(f, np.asarray(getattr(tab, f)))
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
-    data = buf.getvalue()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(data)
     header = {
         "format_version": FORMAT_VERSION,
         "problem": _problem(model, cfg, N),
         "fingerprint": problem_fingerprint(specs, N),
-        "sha256": hashlib.sha256(data).hexdigest(),
         "tables": {
             key: {
                 **_spec_json(ts),
@@ -246,10 +233,64 @@ def build_tables(
             "seconds": seconds,
             "workers": workers,
             "options": asdict(opts),
-            "file_bytes": len(data),
         },
     }
+    _index_and_write(Path(out), {key: tab for key, (_, tab, _) in tables.items()}, header, workers, command)
+    return header
+
+
+def _index_and_write(
+    out: Path, tables: dict[str, Table], header: dict[str, Any], workers: int, command: str
+) -> None:
+    """Build each table's search trees (when missing), write the .npz and its header (checksum, sizes)."""
+    t0 = time.perf_counter()
+    index: dict[str, Any] = {}
+    arrays: dict[str, np.ndarray] = {}
+    for key, tab in tables.items():
+        t1 = time.perf_counter()
+        tr = tab.index(workers)
+        name = key.replace("/", "_")
+        for f in _FIELDS:
+            arrays[f"{name}/{f}"] = _pack(f, np.asarray(getattr(tab, f)))
+        for f in _TREE_FIELDS:
+            arrays[f"{name}/tree_{f}"] = np.asarray(getattr(tr, f))
+        entries = np.diff(tr.leaf_ptr)
+        index[key] = {
+            "nodes": int(tr.plane.shape[0]),
+            "leaves": int(entries.size),
+            "leaf_entries": int(tr.leaf_ids.size),
+            "leaf_entries_max": int(entries.max()) if entries.size else 0,
+            "depth_max": int(tr.depth().max()) if entries.size else 0,
+            "box_fallback_regions": tr.n_box_fallback,
+            "seconds": time.perf_counter() - t1,
+        }
+        log.info("%s: search trees %s", key, index[key])
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)  # type: ignore[arg-type]
+    # zstd at level 19 keeps the float64 tables 28 % smaller than savez_compressed's zlib
+    data = zstandard.ZstdCompressor(level=19).compress(buf.getvalue())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(data)
+    header["format_version"] = FORMAT_VERSION
+    header["sha256"] = hashlib.sha256(data).hexdigest()
+    header["build"]["file_bytes"] = len(data)
+    header["index"] = {"command": command, "seconds": time.perf_counter() - t0, "tables": index}
     header_path(out).write_text(json.dumps(header, indent=1, default=float) + "\n")
+
+
+def index_tables(path: str | Path, workers: int = 2, command: str = "") -> dict[str, Any]:
+    """Recompute the search trees of the table file ``path`` in place (format 1 files gain them)."""
+    path = Path(path)
+    header, npz = _read(path, accept_versions=(1, FORMAT_VERSION))
+    model = VehicleModel.from_mapping({k: v for k, v in header["problem"]["model"].items() if v is not None})
+    cfg = MPCConfig(**header["problem"]["config"])
+    specs = build_specs(model, cfg, int(header["problem"]["N"]))
+    tables = {
+        f"{s}/{m.value}": t for s, by_mode in _tables_of(path, npz, specs).items() for m, t in by_mode.items()
+    }
+    for t in tables.values():
+        t.trees = None
+    _index_and_write(path, tables, header, workers, command)
     return header
 
 
@@ -271,9 +312,8 @@ def _log_part(key: str, part: Partition, t0: float) -> None:
 # load
 
 
-def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Table]]:
-    """Tables of ``path`` for ``specs``; TableError (one line: file and mismatch) if unusable."""
-    path = Path(path)
+def _read(path: Path, accept_versions: tuple[int, ...] = (FORMAT_VERSION,)) -> tuple[dict[str, Any], Any]:
+    """Header and arrays of a table file, after its existence, version and checksum checks."""
     hp = header_path(path)
     if not path.is_file() or not hp.is_file():
         raise TableError(
@@ -284,12 +324,61 @@ def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Ta
     except (OSError, json.JSONDecodeError) as exc:
         raise TableError(f"{hp}: unreadable header ({exc})") from None
     data = path.read_bytes()
-    if header.get("format_version") != FORMAT_VERSION:
-        raise TableError(f"{path}: format version {header.get('format_version')} != {FORMAT_VERSION}")
+    version = header.get("format_version")
+    if version not in accept_versions:
+        hint = (
+            " (no search trees: `hil-controller build --index-only --out FILE` adds them)"
+            if version == 1
+            else ""
+        )
+        raise TableError(f"{path}: format version {version} != {FORMAT_VERSION}{hint}")
     if hashlib.sha256(data).hexdigest() != header.get("sha256"):
         raise TableError(
             f"{path}: checksum mismatch (sha256 of the file differs from its header): corrupt table"
         )
+    try:
+        raw = (
+            data if data[:2] == b"PK" else zstandard.ZstdDecompressor().decompress(data)
+        )  # format 1: zlib npz
+        return header, np.load(io.BytesIO(raw))
+    except (OSError, ValueError, zstandard.ZstdError) as exc:
+        raise TableError(f"{path}: unreadable table data ({exc})") from None
+
+
+def _tables_of(path: Path, npz: Any, specs: HybridSpecs) -> dict[str, dict[Mode, Table]]:
+    """The Table objects of an opened file (search trees attached when the file has them)."""
+    try:
+        out: dict[str, dict[Mode, Table]] = {s: {} for s in SUBSYSTEMS}
+        for ts in table_specs(specs.model, specs.config):
+            key = ts.key.replace("/", "_")
+            if f"{key}/ptr" not in npz:
+                continue
+            arr: dict[str, Any] = {f: _unpack(f, npz[f"{key}/{f}"]) for f in _FIELDS}
+            trees = None
+            if f"{key}/tree_roots" in npz:
+                trees = SearchTrees(**{f: npz[f"{key}/tree_{f}"] for f in _TREE_FIELDS})
+                if trees.leaf_ids.size and (
+                    trees.leaf_ids.max() >= arr["part"].size or trees.leaf_ids.min() < 0
+                ):
+                    raise ValueError(f"{ts.key}: search tree lists regions outside the table")
+            spec = getattr(specs, ts.subsystem)
+            out[ts.subsystem][ts.mode] = Table(
+                spec=ts,
+                layout=table_key_layout(spec),
+                u_max=spec.u_max,
+                R_p=float(spec.modes[ts.mode].R),
+                trees=trees,
+                **arr,
+            )
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise TableError(f"{path}: unreadable table data ({exc})") from None
+    return out
+
+
+def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Table]]:
+    """Tables of ``path`` for ``specs``; TableError (one line: file and mismatch) if unusable."""
+    path = Path(path)
+    header, npz = _read(path)
     N = specs.lon.N
     want = json.loads(json.dumps(_problem(specs.model, specs.config, N), default=float))
     got = header.get("problem", {})
@@ -303,25 +392,7 @@ def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Ta
         raise TableError(f"{path}: built for horizon N = {got.get('N')}, this controller has N = {N}")
     if header.get("fingerprint") != problem_fingerprint(specs, N):
         raise TableError(f"{path}: problem fingerprint differs (mpc.py's QPs or references changed): rebuild")
-    try:
-        npz = np.load(io.BytesIO(data))
-        out: dict[str, dict[Mode, Table]] = {s: {} for s in SUBSYSTEMS}
-        for ts in table_specs(specs.model, specs.config):
-            key = ts.key.replace("/", "_")
-            if f"{key}/ptr" not in npz:
-                continue
-            arr: dict[str, Any] = {f: _unpack(f, npz[f"{key}/{f}"]) for f in _FIELDS}
-            spec = getattr(specs, ts.subsystem)
-            out[ts.subsystem][ts.mode] = Table(
-                spec=ts,
-                layout=table_key_layout(spec),
-                u_max=spec.u_max,
-                R_p=float(spec.modes[ts.mode].R),
-                **arr,
-            )
-    except (OSError, ValueError, KeyError) as exc:
-        raise TableError(f"{path}: unreadable table data ({exc})") from None
-    return out
+    return _tables_of(path, npz, specs)
 
 
 def build_main(argv: list[str] | None = None) -> int:
@@ -338,13 +409,25 @@ def build_main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-regions", type=int, default=BuildOptions.max_regions, help="per sequence")
     p.add_argument("--max-seconds", type=float, default=BuildOptions.max_seconds, help="per sequence")
     p.add_argument("--subsystems", default=",".join(SUBSYSTEMS))
+    p.add_argument(
+        "--index-only", action="store_true", help="only recompute the search trees of the existing --out file"
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
+    cmd = "hil-controller build " + " ".join(argv if argv is not None else sys.argv[2:])
+    if args.index_only:
+        target = Path(args.out) if args.out else default_table_path(VehicleModel().N)
+        try:
+            header = index_tables(target, args.workers, cmd.strip())
+        except TableError as exc:
+            sys.stderr.write(f"hil-controller build: {exc}\n")
+            return 2
+        sys.stdout.write(json.dumps({"out": str(target), "index": header["index"]}, default=float) + "\n")
+        return 0
     model = VehicleModel.from_yaml(args.model) if args.model else VehicleModel()
     if args.horizon:
         model = VehicleModel.from_mapping({"N": args.horizon}, model)
     out = Path(args.out) if args.out else default_table_path(model.N)
-    cmd = "hil-controller build " + " ".join(argv if argv is not None else sys.argv[2:])
     header = build_tables(
         out,
         model,
