@@ -17,7 +17,7 @@ from controllers.hybrid.controller import HybridOnline
 from controllers.hybrid.explicit import BuildOptions, HybridExplicit, sample_envelope, table_traversal
 from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD
 from controllers.hybrid.mpc import build_specs
-from controllers.hybrid.tables import TableError, build_tables, header_path, load_tables
+from controllers.hybrid.tables import TableError, build_tables, default_table_path, header_path, load_tables
 from controllers.model import VehicleModel
 
 N = 2
@@ -108,3 +108,26 @@ def test_mismatched_problem_is_refused(table: Path, tmp_path: Path) -> None:
         load_tables(other, build_specs(MODEL))
     with pytest.raises(TableError, match="missing"):
         load_tables(tmp_path / "nothing.npz.zst", build_specs(MODEL))
+
+
+@pytest.mark.timeout(300)
+def test_shipped_tables_kernel_equals_algorithm1() -> None:
+    """The shipped N = 10 tables: the compiled, tree-indexed lookup returns Algorithm 1's input and region
+    (every region in order) on seeded envelope states of every table."""
+    model = VehicleModel()
+    specs = build_specs(model)
+    tables = load_tables(default_table_path(model.N), specs)
+    rng = np.random.default_rng(5)
+    n_in = 0
+    for sub, by_mode in tables.items():
+        for mode, t in by_mode.items():
+            for _ in range(25):
+                x0, mref = sample_envelope(t.spec, model, specs.config, model.N, rng)
+                par = t.parameters(x0, mref)
+                assert par is not None
+                u, status, r = t.evaluate(np.concatenate([x0, t.layout.vec(mref)]), -1, 0.5)
+                u1, ok1, r1 = table_traversal(t, par[0], par[1], 0.5)
+                assert (status == 1, r) == (ok1, r1), (sub, mode, x0)
+                assert abs(u - u1) <= 1e-12, (sub, mode, x0)  # the same affine law, summed in another order
+                n_in += int(status == 1)
+    assert n_in >= 100  # most envelope states lie in some region

@@ -11,6 +11,7 @@ own solve. Times in microseconds, wall clock, this process.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ from controllers.hybrid.explicit import (
 )
 from controllers.hybrid.mpc import SOLVERS, HybridMPC, MPCReference, build_specs
 from controllers.hybrid.parametric import RawQP, raw_qp
-from controllers.hybrid.tables import default_table_path, load_tables
+from controllers.hybrid.tables import default_table_path, header_path, load_tables
 from controllers.model import VehicleModel
 
 Case = tuple[str, Mode, np.ndarray, MPCReference]
@@ -105,6 +106,7 @@ def bench_explicit(
         "table": str(path),
         "table_bytes": path.stat().st_size,
         "regions": {f"{s}/{m.value}": t.n_regions for s in SUBSYSTEMS for m, t in tables[s].items()},
+        "search_trees": json.loads(header_path(path).read_text()).get("index", {}).get("tables", {}),
         "n_states": n_states,
         "seed": seed,
         "online": {},
