@@ -14,9 +14,10 @@ checks:
   - {type: contact_speed, max_m_s: 0.3}
   - {type: docked_for, min_s: 5}
   - {type: no_rebound, max_gap_m: 0.01}
-  # rule (11), every sample in contact from 0.5 s after the first touch: theta has relative degree 2
-  # from theta_r and the closed-loop attitude (1) has its slow pole at ~0.1 s, so going from the
-  # touch-down pitch to the force pitch takes ~0.3 s; 0.5 s adds the pad's impact transient.
+  # rule (11), every sample in contact from the first touch on (settle 0): the controller's touch-down
+  # (controllers/hybrid/controller.py, TOUCHDOWN_STEPS) presses with the force pitch for the last
+  # ticks before the touch, so the pad touches pushing and stays on the wall (measured, seeds 1-12,
+  # both hybrid laws: no lift-off, min force 0.37-0.42 N).
   - {type: min_force_in_contact, bound_n: 0.2, settle_s: 0.0}
   - {type: max_pitch_in_contact, bound_rad: 0.2617993877991494}   # rule (12), pi/12
   - {type: max_tilt, bound_deg: 20}

@@ -13,6 +13,9 @@ Thrust: (m g + T_r) / (cos phi cos theta) with the estimated attitude, cos produ
 Input dead time (model keys tau_pitch, tau_roll > 0): the lon/lat state the MPC starts from is predicted
 tau ahead (:meth:`HybridOnline.predict_delay`), so that the plan's first input acts on the state it will
 meet; with tau = 0 (the default) the measured state is used as is.
+Touch-down: once the lon MPC's plan docks within TOUCHDOWN_STEPS samples, the last ticks before the
+tactile contact apply the PI mode's MPC (staying in contact) instead of re-planning the docking
+(:meth:`HybridOnline._touchdown_phase`); the mode stays FF until the guard map sees the contact.
 """
 
 from __future__ import annotations
@@ -29,8 +32,10 @@ from controllers.hybrid.mpc import (
     DEFAULT_SOLVER,
     HybridMPC,
     MPCConfig,
+    MPCSolution,
     alt_reference,
     build_specs,
+    is_docking_form,
     lat_reference,
     lon_reference,
 )
@@ -38,6 +43,11 @@ from controllers.hybrid.pwa import zoh
 from controllers.model import VehicleModel
 
 FORCE_RATE_N_S = 0.5  # largest change of the tracked contact force per second (N/s)
+# A docking plan that touches within this many samples (80 ms, the order of the closed-loop pitch's slow
+# pole, ~0.1 s) starts the touch-down. Measured on dock_wall seeds 1-12 (hybrid-online): 3, 4 and 6 all
+# dock without lift-off (pitch at the touch -0.049 ... -0.067 rad, min force 0.34-0.43 N); the touch
+# speed grows with it (0.07-0.11, 0.08-0.11, 0.11-0.13 m/s).
+TOUCHDOWN_STEPS = 4
 
 
 def rotate_tilt(theta: float, phi: float, psi: float) -> tuple[float, float]:
@@ -83,11 +93,59 @@ class HybridOnline:
             if tau > 0.0
         }
         self._u_sent = {"lon": 0.0, "lat": 0.0}  # before the first answer the plant holds level
+        # Touch-down (see _touchdown_phase): the sequence that stays in contact over the whole horizon,
+        # the last feasible FF plan that docks as (tick, samples to its touch), the tick the touch-down
+        # began (None: not in it), and a tick counter (sim ticks of this controller, not wall time).
+        self._stay_in_contact = self.lon.sequences.index(tuple([Mode.PI] * self.model.N))
+        self._dock_plan: tuple[int, int] | None = None
+        self._touchdown: int | None = None
+        self._tick = 0
+        self.n_touchdown = 0  # ticks spent in the touch-down
 
     def reset(self) -> None:
         """Back to free flight, counters kept."""
         self.mode = Mode.FF
         self._xdot_prev = 0.0
+        self._dock_plan = None
+        self._touchdown = None
+
+    def _touchdown_phase(self, mode: Mode, s_lon: MPCSolution, x_lon: np.ndarray, fresh: bool) -> bool:
+        """Whether this tick belongs to the touch-down: the last samples of a docking, before the touch.
+
+        Why: the docking sequences FF^k PI^(N-k) must reach x = 0 exactly at a sample with |xdot| <= dx_min.
+        The touch happens between samples, the plant does not follow the model exactly (rotor lag), and
+        the closer the touch, the fewer inputs are left to re-time it: the re-planned first input swings
+        between +-0.2 rad from tick to tick, the plans delay the touch by braking nose-up, and the last
+        1-3 ticks have no feasible sequence at all, so the documented fallback (the FF LQR law towards its
+        terminal target 1 cm off the surface) brakes nose-up too. Measured on dock_wall (seeds 1-12, before
+        this): the pad touched at theta = -0.002 ... +0.040 rad, i.e. without pushing (F_x <= 0.013 N), the
+        compliant pad threw the vehicle back (seeds 1, 3, 9: xdot -0.025 ... -0.04 m/s), the PI law's step to
+        the force pitch (-0.2 rad at first) swung the pad, 4.2 cm below the CoG, further off: 3.2-4.6 mm
+        of lift-off after 50-70 ms of contact, and rule (11) decided by the last sample before it. Open
+        loop on the plant, a touch with the force pitch already held does not lift off at 0.02-0.09 m/s;
+        with theta = 0 it does at any of those speeds.
+
+        So once the MPC's plan docks within TOUCHDOWN_STEPS samples (or, on a tick without a feasible
+        sequence, the last docking plan's touch is that close), the input comes from the PI mode's MPC at
+        the pinned state (x = xdot = 0, staying in contact): the vehicle presses towards the surface with
+        the force pitch and touches pushing. It ends on contact (the guard map's PI), after one horizon
+        without it, or when the tactile input is stale (contact unknown: no pressing on a guess).
+        """
+        N = self.model.N
+        if mode is Mode.PI or not fresh or not bool(np.all(np.isfinite(x_lon))):
+            self._touchdown = None
+            self._dock_plan = None
+            return False
+        if self._touchdown is not None and self._tick - self._touchdown >= N:
+            self._touchdown = None  # no contact within a horizon: the estimate was off, plan afresh
+        if s_lon.feasible:
+            k = sum(1 for q in s_lon.sequence if q is Mode.FF) if is_docking_form(s_lon.sequence) else N
+            self._dock_plan = (self._tick, k) if 1 <= k < N else None
+        if self._touchdown is None and self._dock_plan is not None:
+            t_plan, k = self._dock_plan
+            if self._tick - t_plan < N and k - (self._tick - t_plan) <= TOUCHDOWN_STEPS:
+                self._touchdown = self._tick
+        return self._touchdown is not None
 
     def predict_delay(self, sub: str, x: np.ndarray, mode: Mode) -> np.ndarray:
         """State of subsystem ``sub`` ('lon', 'lat') tau (its axis's dead time, s) after ``x``, in ``mode``.
@@ -118,6 +176,7 @@ class HybridOnline:
     def step(self, inp: ControlInput) -> ControlOutput:
         """Compute the attitude/thrust setpoint for one tick (never raises on bad numbers)."""
         t0 = time.perf_counter()
+        self._tick += 1
         m = self.model
         N = m.N
         psi = float(inp.psi) if math.isfinite(inp.psi) else 0.0
@@ -158,6 +217,17 @@ class HybridOnline:
         r_lon = lon_reference(m, self.config, ref, x_lon, N)
         s_lon = self.lon.solve(x_lon, mode_lon, r_lon)
         seq_idx = s_lon.sequence_index if s_lon.feasible else None
+        touchdown = self._touchdown_phase(mode_lon, s_lon, x_lon, inp.tactile_fresh)
+        if touchdown:
+            # the PI mode's MPC from the pinned state (as the PI branch above pins it), staying in contact;
+            # lat/alt keep their own (FF) sequences: the auxiliary boolean switches with the guard, not here
+            self.n_touchdown += 1
+            x_pin = x_lon.copy()
+            x_pin[0] = x_pin[1] = 0.0
+            s_lon = self.lon.solve(
+                x_pin, Mode.PI, lon_reference(m, self.config, ref, x_pin, N), self._stay_in_contact
+            )
+            seq_idx = None
         # lat/alt: along lon's chosen sequence (aux boolean), else their own current-mode sequences
         r_lat = lat_reference(m, self.config, ref, x_lat, N)
         s_lat = self.lat.solve(x_lat, mode_aux, r_lat, seq_idx)
@@ -195,6 +265,8 @@ class HybridOnline:
             "solve_time": time.perf_counter() - t0,
             "n_fallback": float(self.n_fallback),
             "n_nonfinite": float(self.n_nonfinite),
+            "touchdown": 1.0 if touchdown else 0.0,
+            "n_touchdown": float(self.n_touchdown),
             "theta_r": theta_r,
             "phi_r": phi_r,
             "T_r": s_alt.u0,
