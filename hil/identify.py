@@ -407,11 +407,15 @@ def fit_written(frf: Frf, sig: AxisSignals, tau_start_s: float) -> DelayFit:
     the default-lag plant, where the loop's gain is 1: |G| is 0.96 at 0.47 Hz and the zero-lag fit gives
     c/b = 0.999), and a force controller's steady pitch goes as b/c (measured on press_wall, seed 1, no
     dead-time compensation: force RMSE 0.135 N with c free, 0.032 N with c = b). tau >= 0: the
-    controller's model has no lead; a negative fitted tau (the plant integrator's half-step lead, zero
-    rotor lag) is refitted at tau = 0."""
+    controller's model has no lead: a fitted tau below the pipeline's own delay ``tau_start_s`` (the
+    plant integrator's half-step lead; zero rotor lag) means there is no dead time to model, so b, bd, c
+    are refitted at that fixed delay, as the plain eq. (1) fit is, and tau is written as 0 (refitting at
+    tau = 0 instead put b and bd 6 % over the loop's values on the zero-lag plant)."""
     b, bd, c, tau = fit_frf(frf, tau_start_s, fit_delay=True, unit_gain=True)
-    if tau < 0.0:
-        b, bd, c, tau = fit_frf(frf, 0.0, unit_gain=True)
+    if tau < max(tau_start_s, 0.0):
+        b, bd, c, _ = fit_frf(frf, tau_start_s, unit_gain=True)
+        vaf = vaf_pct(sig.y, simulate(b, bd, c, sig.t, sig.u, sig.y[0], tau_start_s))
+        return DelayFit(b, bd, c, 0.0, vaf)
     return DelayFit(b, bd, c, tau, vaf_pct(sig.y, simulate(b, bd, c, sig.t, sig.u, sig.y[0], tau)))
 
 

@@ -205,6 +205,9 @@ def test_zero_lag_within_5_percent(runs: Runs) -> None:
         eff = discrete_equivalent(*_true(axis), 1e-3)[:3]
         assert max(_errors_pct(got, eff)) < 2.0, (axis, got, eff)
         assert fit.coherence_mean > 0.9 and fit.vaf_pct > 98.0
+        # the model written to the file (c = b, next to no dead time here) is within 5 % as well
+        w = fit.written
+        assert w.tau_s < 1e-3 and max(_errors_pct((w.b, w.bd, w.c), _true(axis))) < 5.0, (axis, w)
 
 
 @pytest.mark.timeout(200)
