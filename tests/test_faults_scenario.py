@@ -30,9 +30,11 @@ def test_dock_position_loss(tmp_path: Path) -> None:
     before = max(t for t in truth if t < t1)
     after = min(t for t in truth if t >= t1)
     assert -truth[before]["x_surface"] >= 0.4 - 1e-3 and -truth[after]["x_surface"] < 0.4 + 1e-3
-    # ... and ends at the first contact.
+    # ... and ends at the first contact. The truth topic is sampled every 10 ms and the pushing touch-down's
+    # first contact can release and settle again between two samples (measured: the fault ended on
+    # contact at 7.265 s, the 7.27 s sample has no contact, the 7.28 s one has).
     first_touch = min(t for t, d in truth.items() if d["contact"])
-    assert t1 < t2 <= first_touch + 1e-9 and first_touch - t2 < 0.011
+    assert t1 < t2 <= first_touch + 1e-9 and first_touch - t2 < 0.021
     moc = mavlink_times(rec, "ATT_POS_MOCAP")
     assert not [t for t in moc if t1 <= t < t2], "mocap frames inside the blackout"
     assert len([t for t in moc if t >= t2]) > 100  # mocap resumes after contact ...
