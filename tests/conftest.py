@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -39,3 +40,9 @@ def hil(*args: str, timeout: float = 120, **kw: object) -> subprocess.CompletedP
 def short_hover(tmp_path: Path) -> Path:
     """A 3 s hover scenario."""
     return write_scenario(tmp_path / "hover3.yaml", duration_s=3)
+
+
+def sigint_default() -> None:
+    """``preexec_fn`` for a child stopped with SIGINT: SIGINT back to its default. A suite started in the
+    background (nohup, ``&``) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

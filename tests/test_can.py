@@ -43,6 +43,7 @@ from hil.links.can import (
     open_bus,
     unwrap_time_us,
 )
+from tests.conftest import sigint_default
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -489,6 +490,7 @@ def test_can_logger_process_records_our_frames_and_cantools_decodes_them(tmp_pat
         stderr=subprocess.STDOUT,
         text=True,
         cwd=tmp_path,
+        preexec_fn=sigint_default,
     )
     link = CanLink(bus=open_bus("udp_multicast", DEFAULT_GROUP, port=port))
     try:

@@ -33,7 +33,7 @@ from hil.links.can import (
 from hil.recording import read_json, read_proto
 from hil.runner import Runner, StartInfo
 from hil.scenario import ScenarioError, load_scenario, parse_scenario
-from tests.conftest import SCENARIOS, hil, write_scenario
+from tests.conftest import SCENARIOS, hil, sigint_default, write_scenario
 
 pytestmark = [
     pytest.mark.timeout(90),
@@ -166,7 +166,7 @@ def test_can_logger_process_records_the_harness_frames_decoded_with_the_dbc(tmp_
     logger = subprocess.Popen(
         [PY, "-u", "-m", "can.logger", "-i", "udp_multicast", "-c", DEFAULT_GROUP,
          "--bus-kwargs", f"port={port}", "-f", str(log_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, preexec_fn=sigint_default,
     )  # fmt: skip
     try:
         assert logger.stdout is not None
