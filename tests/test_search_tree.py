@@ -8,27 +8,24 @@ import pytest
 from controllers.hybrid.search_tree import build_search_trees, region_vertices
 
 
-def _grid_partition(n: int, skew: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _grid_partition(n: int, skew: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """n x n slanted cells tiling [0, 1]^2 (rows of unit norm): region (i, j) is
     i/n <= x + skew y <= (i + 1)/n (in units of the slanted axis), j/n <= y <= (j + 1)/n."""
     a = np.array([1.0, skew]) / np.hypot(1.0, skew)
     s = 1.0 / np.hypot(1.0, skew)
-    H, K, ptr, lo, hi = [], [], [0], [], []
+    H, K, ptr = [], [], [0]
     for i in range(n):
         for j in range(n):
             H += [a, -a, [0.0, 1.0], [0.0, -1.0]]
             K += [(i + 1) / n * s, -i / n * s, (j + 1) / n, -j / n]
             ptr.append(ptr[-1] + 4)
-            y0, y1 = j / n, (j + 1) / n
-            lo.append([i / n - skew * y1, y0])
-            hi.append([(i + 1) / n - skew * y0, y1])
-    return np.array(H), np.array(K), np.array(ptr), np.array(lo), np.array(hi)
+    return np.array(H), np.array(K), np.array(ptr)
 
 
 def test_region_vertices_of_a_box() -> None:
     H = np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1]])
     K = np.array([1.0, 0, 2, 0])
-    v, fallback = region_vertices(H, K, np.zeros(2), np.array([1.0, 2.0]))
+    v, fallback = region_vertices(H, K)
     assert not fallback
     assert sorted(map(tuple, np.round(v, 12))) == [(0.0, 0.0), (0.0, 2.0), (1.0, 0.0), (1.0, 2.0)]
 
@@ -36,10 +33,10 @@ def test_region_vertices_of_a_box() -> None:
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("workers", [1, 2])
 def test_every_hit_is_listed_and_leaves_are_small(workers: int) -> None:
-    H, K, ptr, lo, hi = _grid_partition(12, 3.0)  # thin slanted cells, as the mp-QP regions are
+    H, K, ptr = _grid_partition(12, 3.0)  # thin slanted cells, as the mp-QP regions are
     n = ptr.size - 1
     part = (np.arange(n) >= n // 2).astype(np.int64)  # two partitions (each tiles half the cells)
-    tr = build_search_trees(H, K, ptr, part, lo, hi, workers=workers)
+    tr = build_search_trees(H, K, ptr, part, workers=workers)
     assert tr.n_box_fallback == 0
     rng = np.random.default_rng(3)
     sizes = []

@@ -112,20 +112,15 @@ def bench_explicit(
         "online": {},
         "explicit": {},
     }
-    for solver in SOLVERS:
-        per: dict[str, Any] = {}
-        for sub in SUBSYSTEMS:
-            mpc = HybridMPC(getattr(specs, sub), solver)
-            times = []
-            for _, mode, x0, mref in cases[sub]:
-                t0 = time.perf_counter()
-                mpc.solve(x0, mode, mref, _seq_index(mpc, sub, mode))
-                times.append(time.perf_counter() - t0)
-            per[sub] = _stats(times)
-        per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
-        res["online"][solver] = per
+    res["online"] = _time_online(
+        specs,
+        {
+            s: [(mode, x0, mref, _seq_index(mpcs[s], s, mode)) for _, mode, x0, mref in cases[s]]
+            for s in SUBSYSTEMS
+        },
+    )
     for method in ("sequential", "indexed"):
-        per = {}
+        per: dict[str, Any] = {}
         for sub in SUBSYSTEMS:
             ex = ExplicitMPC(mpcs[sub], tables[sub], method)
             for _, mode, x0, mref in cases[sub][:5]:
@@ -208,6 +203,24 @@ def closed_loop_calls(
     return calls
 
 
+def _time_online(specs: Any, calls: dict[str, list[Call]]) -> dict[str, Any]:
+    """Per-step times of HybridMPC.solve on ``calls`` (per subsystem), for each online solver."""
+    out: dict[str, Any] = {}
+    for solver in SOLVERS:
+        per: dict[str, Any] = {}
+        for sub in SUBSYSTEMS:
+            mpc = HybridMPC(getattr(specs, sub), solver)
+            times = []
+            for mode, x0, mref, si in calls[sub]:
+                t0 = time.perf_counter()
+                mpc.solve(x0, mode, mref, si)
+                times.append(time.perf_counter() - t0)
+            per[sub] = _stats(times)
+        per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
+        out[solver] = per
+    return out
+
+
 def bench_closed_loop(
     specs: Any,
     tables: dict[str, dict[Mode, Table]],
@@ -220,19 +233,8 @@ def bench_closed_loop(
     (``sequential``) on every call."""
     calls = closed_loop_calls(model, table_path)
     out: dict[str, Any] = {"steps": len(calls["lon"]), "online": {}, "explicit": {}}
-    for solver in SOLVERS:
-        per: dict[str, Any] = {}
-        for sub in SUBSYSTEMS:
-            mpc = HybridMPC(getattr(specs, sub), solver)
-            times = []
-            for mode, x0, mref, si in calls[sub]:
-                t0 = time.perf_counter()
-                mpc.solve(x0, mode, mref, si)
-                times.append(time.perf_counter() - t0)
-            per[sub] = _stats(times)
-        per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
-        out["online"][solver] = per
-    per = {}
+    out["online"] = _time_online(specs, calls)
+    per: dict[str, Any] = {}
     differ = 0
     for sub in SUBSYSTEMS:
         ex = ExplicitMPC(mpcs[sub], tables[sub], "indexed")

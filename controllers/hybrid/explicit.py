@@ -322,7 +322,6 @@ class Partition:
     y: np.ndarray
     y0: float
     stats: dict[str, float] = field(default_factory=dict)
-    boxes: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 @dataclass
@@ -353,8 +352,6 @@ class Table:
     gz: np.ndarray
     u_max: float
     R_p: float
-    bbox_lo: np.ndarray | None = None  # bounding boxes (build only; the files do not keep them)
-    bbox_hi: np.ndarray | None = None
     complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
     trees: SearchTrees | None = None  # one search tree per partition (built with the table)
     _kernel: KernelTable | None = None
@@ -387,9 +384,7 @@ class Table:
     def index(self, workers: int = 1) -> SearchTrees:
         """The partitions' search trees (built here when the table has none)."""
         if self.trees is None:
-            self.trees = build_search_trees(
-                self.Hc, self.Kc, self.ptr, self.part, self.bbox_lo, self.bbox_hi, workers=workers
-            )
+            self.trees = build_search_trees(self.Hc, self.Kc, self.ptr, self.part, workers=workers)
             self._kernel = None
         return self.trees
 
@@ -506,22 +501,6 @@ def table_traversal(
 
 # --------------------------------------------------------------------------------------------------
 # building
-
-
-def bounding_box(reg: CriticalRegion) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned bounding box of H^r z <= K^r (2 d LPs)."""
-    from controllers.hybrid.mpqp import _lp_daqp
-
-    d = reg.H.shape[1]
-    lo, hi = np.empty(d), np.empty(d)
-    for k in range(d):
-        c = np.zeros(d)
-        c[k] = 1.0
-        ok1, x1 = _lp_daqp(c, reg.H, reg.K)
-        ok2, x2 = _lp_daqp(-c, reg.H, reg.K)
-        lo[k] = x1[k] - 1e-7 if ok1 else -np.inf
-        hi[k] = x2[k] + 1e-7 if ok2 else np.inf
-    return lo, hi
 
 
 def table_key_layout(spec: SubsystemSpec) -> RefLayout:
@@ -646,27 +625,19 @@ def build_partition(
         max_seconds=opts.max_seconds,
     )
     kept, vstats = validate_partition(qp, raw, layout, man, Zv, red, sol.regions)
-    t0 = time.perf_counter()
-    boxes = [bounding_box(r) for r in kept]
-    stats = {
-        **sol.stats,
-        **vstats,
-        "reduction_residual": red.residual,
-        "bbox_seconds": time.perf_counter() - t0,
-    }
-    return Partition(seq_index, seq, kept, red.Y, red.y, red.y0, stats, boxes)
+    stats = {**sol.stats, **vstats, "reduction_residual": red.residual}
+    return Partition(seq_index, seq, kept, red.Y, red.y, red.y0, stats)
 
 
 def assemble_table(ts: TableSpec, spec: SubsystemSpec, man: Manifold, parts: Sequence[Partition]) -> Table:
-    """Flatten partitions into a :class:`Table` (bounding boxes computed here)."""
+    """Flatten partitions into a :class:`Table`."""
     layout = table_key_layout(spec)
     Zv = zeta_matrix(ts, layout)
     d = len(ts.names)
     N = spec.N
-    part, ptr, Hs, Ks, FU, GU, Qz, fz, gz, blo, bhi = [], [0], [], [], [], [], [], [], [], [], []
+    part, ptr, Hs, Ks, FU, GU, Qz, fz, gz = [], [0], [], [], [], [], [], [], []
     for pi, p in enumerate(parts):
-        boxes = p.boxes if len(p.boxes) == len(p.regions) else [bounding_box(r) for r in p.regions]
-        for reg, (lo, hi) in zip(p.regions, boxes, strict=True):
+        for reg in p.regions:
             part.append(pi)
             Hs.append(reg.H)
             Ks.append(reg.K)
@@ -676,8 +647,6 @@ def assemble_table(ts: TableSpec, spec: SubsystemSpec, man: Manifold, parts: Seq
             Qz.append(reg.Q)
             fz.append(reg.f)
             gz.append(reg.g)
-            blo.append(lo)
-            bhi.append(hi)
     dth = man.T.shape[1]
     return Table(
         spec=ts,
@@ -698,8 +667,6 @@ def assemble_table(ts: TableSpec, spec: SubsystemSpec, man: Manifold, parts: Seq
         Qz=np.array(Qz).reshape(-1, d, d),
         fz=np.array(fz).reshape(-1, d),
         gz=np.array(gz, dtype=float),
-        bbox_lo=np.array(blo).reshape(-1, d),
-        bbox_hi=np.array(bhi).reshape(-1, d),
         u_max=spec.u_max,
         R_p=float(spec.modes[ts.mode].R),
         complete=np.array([p.stats.get("complete", 1.0) > 0.5 for p in parts], dtype=bool),

@@ -87,11 +87,9 @@ def _box(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def region_vertices(
-    H: np.ndarray, K: np.ndarray, lo: np.ndarray | None = None, hi: np.ndarray | None = None
-) -> tuple[np.ndarray, bool]:
-    """Vertices of {z : H z <= K} (rows of unit norm), or the corners of its bounding box [lo, hi]
-    (computed when not given) when Qhull cannot compute them; second value True for the fallback."""
+def region_vertices(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Vertices of {z : H z <= K} (rows of unit norm), or the corners of its bounding box when Qhull
+    cannot compute them; second value True for the fallback."""
     d = H.shape[1]
     centre, radius = chebyshev(H, K, 1e3)
     if radius > 1e-9:
@@ -102,25 +100,14 @@ def region_vertices(
                 return v, False
         except (QhullError, ValueError):
             pass
-    if lo is None or hi is None:
-        lo, hi = _box(H, K)
+    lo, hi = _box(H, K)
     corners = np.array(list(itertools.product(*zip(lo, hi, strict=True))), dtype=float)
     return corners.reshape(-1, d), True
 
 
-def _vertices_of(
-    args: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None],
-) -> list[tuple[np.ndarray, bool]]:
-    Hc, Kc, ptr, blo, bhi = args
-    return [
-        region_vertices(
-            Hc[ptr[r] : ptr[r + 1]],
-            Kc[ptr[r] : ptr[r + 1]],
-            None if blo is None else blo[r],
-            None if bhi is None else bhi[r],
-        )
-        for r in range(ptr.size - 1)
-    ]
+def _vertices_of(args: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, bool]]:
+    Hc, Kc, ptr = args
+    return [region_vertices(Hc[ptr[r] : ptr[r + 1]], Kc[ptr[r] : ptr[r + 1]]) for r in range(ptr.size - 1)]
 
 
 class _Builder:
@@ -215,8 +202,6 @@ def build_search_trees(
     Kc: np.ndarray,
     ptr: np.ndarray,
     part: np.ndarray,
-    bbox_lo: np.ndarray | None = None,
-    bbox_hi: np.ndarray | None = None,
     workers: int = 2,
     seed: int = 0,
 ) -> SearchTrees:
@@ -227,8 +212,7 @@ def build_search_trees(
     tasks = []
     for ch in chunks:
         a, b = int(ptr[ch[0]]), int(ptr[ch[-1] + 1])
-        boxes = (None, None) if bbox_lo is None or bbox_hi is None else (bbox_lo[ch], bbox_hi[ch])
-        tasks.append((Hc[a:b], Kc[a:b], ptr[ch[0] : ch[-1] + 2] - a, *boxes))
+        tasks.append((Hc[a:b], Kc[a:b], ptr[ch[0] : ch[-1] + 2] - a))
     parallel = workers > 1 and n > 200
     if parallel:
         with mp.get_context("fork").Pool(workers) as pool:
