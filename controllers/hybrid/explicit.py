@@ -783,10 +783,9 @@ class ExplicitMPC:
             sol.u0 = u
             return sol
         t = self.tables[mode]
-        zeta = t.Zv @ np.concatenate([x0, t.layout.vec(ref)])
+        zeta, theta = t.parameters(x0, ref)  # type: ignore[misc]  # on the manifold: a region held it
         U = t.FU[r] @ zeta + t.GU[r]  # the shipped tables keep the first input only (U[0] = u0)
         qp = self.online._qps[si]
-        theta = t.T.T @ (np.concatenate([x0, t.layout.vec(ref)]) - t.v_c)
         cost = t.region_cost(r, zeta, float(t.seq_costs(theta)[t.part[r]]))
         return MPCSolution(
             u0=u,
