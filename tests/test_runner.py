@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from hil.recording import read_json, read_proto, recover, summary
 from hil.runner import Runner, StartInfo
@@ -210,7 +211,11 @@ def test_dock_wall_passes_with_the_default_controller(tmp_path: Path) -> None:
 
 
 def test_realtime_clock_paces_to_the_wall(tmp_path: Path) -> None:
-    sc = write_scenario(tmp_path / "h.yaml", duration_s=2)
+    # In real time a miss is the machine's scheduling (CI once measured 1 of 200 ticks on a loaded 2-core
+    # runner), not the clock's pacing, which is what this test is about: allow 5 % of the ticks.
+    checks = yaml.safe_load((SCENARIOS / "hover.yaml").read_text())["checks"]
+    checks = [c if c["type"] != "deadline_misses" else {**c, "max": 10} for c in checks]
+    sc = write_scenario(tmp_path / "h.yaml", duration_s=2, checks=checks)
     t0 = time.monotonic()
     r = hil("run", str(sc), "--out", str(tmp_path), "--clock", "realtime", "-q")
     wall = time.monotonic() - t0
