@@ -146,8 +146,8 @@ class VehicleModel:
                     raise ValueError(f"VehicleModel key 'N' must be a positive integer, got {value!r}")
                 kwargs[key] = value
             else:
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise ValueError(f"VehicleModel key {key!r} must be a number, got {value!r}")
+                if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                    raise ValueError(f"VehicleModel key {key!r} must be a finite number, got {value!r}")
                 kwargs[key] = float(value)
         return replace(base if base is not None else cls(), **kwargs)  # __post_init__ checks tau_*
 

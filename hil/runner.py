@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -33,6 +34,7 @@ from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
+from controllers.model import VehicleModel
 from faults.engine import FaultEngine
 from hil import topics
 from hil.can_bridge import CanBridge
@@ -252,6 +254,15 @@ class Runner:
             p = Path(self.scenario_path).parent / p
         if not p.is_file():
             raise ScenarioError(f"controller_model: file {str(p)!r} not found (expected a VehicleModel YAML)")
+        # Read here as well as in the controller: a bad file is the user's input (exit 2, one line naming
+        # the key), not a controller that died at start-up (exit 1, with the reason only in its log).
+        try:
+            VehicleModel.from_yaml(p)
+        except yaml.YAMLError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise ScenarioError(f"controller_model: {str(p)!r}: not valid YAML ({first})") from None
+        except ValueError as exc:
+            raise ScenarioError(f"controller_model: {str(p)!r}: {exc}") from None
         return p.resolve()
 
     # -- recording helpers -------------------------------------------------------------------------

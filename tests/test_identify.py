@@ -321,3 +321,21 @@ def test_controller_model_missing_file_is_an_input_error(tmp_path: Path) -> None
     sc.write_text(yaml.safe_dump(data))
     res = hil("run", str(sc), "--out", str(tmp_path / "runs"), "-q")
     assert res.returncode == 2 and "controller_model" in res.stderr
+
+
+@pytest.mark.timeout(10)
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [("b_pitch: .nan\n", "'b_pitch' must be a finite number"), ("b_pitch: [1\n", "not valid YAML")],
+)
+def test_controller_model_bad_file_is_an_input_error(tmp_path: Path, text: str, expected: str) -> None:
+    """A file that is there but wrong: exit 2 before any controller starts, one line naming the file and key."""
+    (tmp_path / "params.yaml").write_text(text)
+    data = yaml.safe_load((SCENARIOS / "hover.yaml").read_text())
+    data["controller_model"] = "params.yaml"
+    sc = tmp_path / "s.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    res = hil("run", str(sc), "--out", str(tmp_path / "runs"), "-q")
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert expected in res.stderr and "params.yaml" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1

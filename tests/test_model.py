@@ -28,6 +28,10 @@ def test_unknown_key_names_the_key(tmp_path):
     p.write_text("b_pitch: fast\n")
     with pytest.raises(ValueError, match="b_pitch"):
         VehicleModel.from_yaml(p)
+    for bad in (".nan", ".inf", "-.inf"):
+        p.write_text(f"bd_roll: {bad}\n")
+        with pytest.raises(ValueError, match="'bd_roll' must be a finite number"):
+            VehicleModel.from_yaml(p)
 
 
 @pytest.mark.timeout(10)
