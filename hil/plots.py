@@ -6,7 +6,8 @@ Per run (:func:`run_figures`):
   with the reference path and, when the recording has ``/sim/ink``, the ink laid on the wall;
 - ``timeseries.png``: position vs reference, pad normal forces with the 0.2 N bound of rule (11)
   and the force reference, pitch with the +-pi/12 bound of rule (12);
-- ``modes.png``: the hybrid mode timeline, true (``/sim/mode``) and the controller's (``mode_lon``);
+- ``modes.png``: the hybrid mode timeline, true (``/sim/mode``) and the controller's (``mode_lon``),
+  with its touch-down ticks (``touchdown``) in orange;
 - ``estimator.png``: the controller's position estimate minus truth, through any blackout.
 
 Contact is shaded green, fault windows (``/fault/state``) red, in every time plot.
@@ -130,7 +131,15 @@ def wall_plane(run: Run, path: Path) -> Path:
         _no_data(ax, topics.TRUTH_STATE)
     pen_path = _pen_path(run)
     if pen_path is not None:
-        ax.plot(pen_path[:, 1], pen_path[:, 2], "-", color="tab:red", lw=1.0, alpha=0.8, label="pen path (reference for the ink)")
+        ax.plot(
+            pen_path[:, 1],
+            pen_path[:, 2],
+            "-",
+            color="tab:red",
+            lw=1.0,
+            alpha=0.8,
+            label="pen path (reference for the ink)",
+        )
         pts.append(pen_path[:, 1:])
     ink = run.ink()
     if len(ink):
@@ -249,6 +258,17 @@ def modes(run: Run, path: Path) -> Path:
             ls="--",
             label="controller mode_lon (/ctrl/internal), +0.04 offset",
         )
+        if "touchdown" in internal:
+            # the ticks the controller spent pressing in before the touch it expected (its touch-down)
+            for i, (a, b) in enumerate(_intervals(internal["t"], internal["touchdown"] == 1.0)):
+                ax.axvspan(
+                    a,
+                    b,
+                    color="tab:orange",
+                    alpha=0.35,
+                    lw=0,
+                    label="controller touch-down" if i == 0 else None,
+                )
     if not true and "mode_lon" not in internal:
         _no_data(ax, f"{topics.MODE} and {topics.INTERNAL}")
     _shade(ax, run, contact=False, label=True)

@@ -39,6 +39,15 @@ def test_dock_wall_hybrid_online(tmp_path: Path) -> None:
     assert m["min_force_in_contact"] >= 0.2
     assert m["max_pitch_in_contact"] <= math.pi / 12
     assert m["docked_for"] >= 5.0
+    # The recording explains the docking: the touch-down ticks come just before the controller's first
+    # contact, and from then on it reads the front pad pressing (measured: 6 ticks, 7.20-7.30 s; contact
+    # from 7.32 s; 0.50 N at the end).
+    internal = read_json(res.recording, "/ctrl/internal")
+    touchdown = [t for t, msg in internal if msg["touchdown"] == 1.0]
+    contact = [t for t, msg in internal if msg["contact"] == 1.0]
+    assert touchdown and contact
+    assert 1 <= len(touchdown) <= 10 and max(touchdown) < contact[0] <= max(touchdown) + 100_000
+    assert internal[-1][1]["tactile_front"] >= 0.2 and internal[-1][1]["force_ref"] is None
 
 
 @pytest.mark.timeout(90)
@@ -122,6 +131,11 @@ def test_press_wall_hybrid_online(tmp_path: Path) -> None:
     assert m["contact_established"] < 9.0
     # No loss of contact while tracking the force (from 9 s on; the docking bounce is no_rebound's).
     assert m["contact_fraction"] == 1.0
+    # the force the controller was asked for is on the recording, as the mission's reference gives it
+    internal = {t: msg["force_ref"] for t, msg in read_json(res.recording, "/ctrl/internal")}
+    asked = {t: msg["force_n"] for t, msg in read_json(res.recording, "/sim/reference") if t in internal}
+    pressing = [t for t, f in asked.items() if f is not None and f > 0]
+    assert pressing and all(internal[t] == pytest.approx(asked[t], abs=1e-6) for t in pressing)
 
 
 def test_infeasible_state_gives_documented_fallback() -> None:

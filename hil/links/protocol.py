@@ -56,6 +56,19 @@ INTERNAL_FIELDS = (
     "force_est",
     "rejected_frames",
     "tactile_age_s",
+    # what explains a docking: the pads as the controller last read them (N), whether it saw contact,
+    # the force it was asked for (N, NaN: none), the touch-down phase, and each subsystem's plan
+    "tactile_front",
+    "tactile_back",
+    "contact",
+    "force_ref",
+    "touchdown",
+    "cost_lon",
+    "cost_lat",
+    "cost_alt",
+    "feasible_lon",
+    "feasible_lat",
+    "feasible_alt",
 )
 _IGNORE_RATES = (
     mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
