@@ -53,11 +53,15 @@ class ScenarioItem(pytest.Item):
         opt = self.config.getoption
         out = opt("--hil-out")
         out_dir = Path(out) if out else self.config._tmp_path_factory.mktemp(sc.name)  # type: ignore[attr-defined]
-        res = run(sc, out_dir, seed=opt("--hil-seed"), controller=opt("--hil-controller"), scenario_path=self.path)
+        res = run(
+            sc, out_dir, seed=opt("--hil-seed"), controller=opt("--hil-controller"), scenario_path=self.path
+        )
         self.user_properties.append(("recording", str(res.recording)))
         self.user_properties.append(("realtime_factor", f"{res.realtime_factor:.1f}"))
         if not res.verdict.passed:
-            rows = "\n".join(f"  {n}: measured {m}, bound {b}: {ok}" for n, m, b, ok in check_table(res.verdict.checks))
+            rows = "\n".join(
+                f"  {n}: measured {m}, bound {b}: {ok}" for n, m, b, ok in check_table(res.verdict.checks)
+            )
             raise ScenarioFailed(f"{res.verdict.reason}\n{rows}\nrecording: {res.recording}")
 
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> str:

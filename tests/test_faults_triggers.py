@@ -84,7 +84,9 @@ def test_random_trigger_is_deterministic_per_seed() -> None:
     c = TriggerState(r, np.random.default_rng(np.random.SeedSequence([8, 0xFA17, 0])))
     assert a.at_us == b.at_us != c.at_us
     assert a.at_us is not None and 1_000_000 <= a.at_us <= 5_000_000
-    never = TriggerState(fs.Random(kind="random", from_s=0.0, to_s=1.0, probability=0.0), np.random.default_rng(0))
+    never = TriggerState(
+        fs.Random(kind="random", from_s=0.0, to_s=1.0, probability=0.0), np.random.default_rng(0)
+    )
     assert never.skipped and not never.fires(_ctx(_plant_at(0.5)))
 
 

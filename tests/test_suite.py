@@ -45,7 +45,17 @@ def test_suite_with_two_jobs_reports_each_failing_check(tmp_path: Path, suite_di
 
 def test_pytest_collects_scenarios_as_items(tmp_path: Path, suite_dir: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "pytest", str(suite_dir), "-q", "-p", "no:cacheprovider", "--hil-out", str(tmp_path / "o")],
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            str(suite_dir),
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "--hil-out",
+            str(tmp_path / "o"),
+        ],
         capture_output=True,
         text=True,
         cwd=REPO,

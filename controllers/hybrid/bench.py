@@ -46,18 +46,26 @@ def random_case(subsystem: str, specs: HybridSpecs, rng: np.random.Generator) ->
     mode = Mode.PI if rng.random() < 0.5 else Mode.FF
     if subsystem == "lon":
         force = None if rng.random() < 0.2 else float(rng.uniform(0.2, 1.6))
-        ref = Reference(x=float(rng.uniform(-0.5, 0.05)), y=0.0, z=0.0, vx=float(rng.uniform(-0.2, 0.2)),
-                        force=force)
+        ref = Reference(
+            x=float(rng.uniform(-0.5, 0.05)), y=0.0, z=0.0, vx=float(rng.uniform(-0.2, 0.2)), force=force
+        )
         if mode is Mode.FF:
-            x0 = np.array([rng.uniform(-0.4, 0.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3),
-                           rng.uniform(-2.0, 2.0)])
+            x0 = np.array(
+                [
+                    rng.uniform(-0.4, 0.0),
+                    rng.uniform(-0.5, 0.5),
+                    rng.uniform(-0.3, 0.3),
+                    rng.uniform(-2.0, 2.0),
+                ]
+            )
         else:
             x0 = np.array([0.0, 0.0, rng.uniform(-np.pi / 12, -0.02), rng.uniform(-1.0, 1.0)])
         return Case(x0, mode, ref, lon_reference(model, cfg, ref, x0, N))
     if subsystem == "lat":
         ref = Reference(x=0.0, y=float(rng.uniform(-0.5, 0.5)), z=0.0, vy=float(rng.uniform(-0.3, 0.3)))
-        x0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.3),
-                       rng.uniform(-2.0, 2.0)])
+        x0 = np.array(
+            [rng.uniform(-0.5, 0.5), rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.3), rng.uniform(-2.0, 2.0)]
+        )
         return Case(x0, mode, ref, lat_reference(model, cfg, ref, x0, N))
     if subsystem == "alt":
         ref = Reference(x=0.0, y=0.0, z=float(rng.uniform(-2.0, 0.0)), vz=float(rng.uniform(-0.3, 0.3)))

@@ -222,7 +222,9 @@ class _SequenceQP:
         rows_h, rows_b, rows_p, eq = [], [], [], []
         zero_p = np.zeros(2)
 
-        def add(Hk: np.ndarray, hk: np.ndarray, k: int, is_eq: bool = False, Pk: np.ndarray | None = None) -> None:
+        def add(
+            Hk: np.ndarray, hk: np.ndarray, k: int, is_eq: bool = False, Pk: np.ndarray | None = None
+        ) -> None:
             for i in range(Hk.shape[0]):
                 row = np.zeros((N + 1) * n)
                 row[k * n : (k + 1) * n] = Hk[i]
@@ -308,7 +310,9 @@ class _SequenceQP:
             bad = np.where(self.c_eq, np.abs(crhs) > 1e-7, crhs < -1e-7)
             if np.any(bad):
                 return False, math.inf, np.zeros(self.N)
-        zr = np.concatenate([ref.y_ref[self.midx, np.arange(self.N)].ravel(), ref.x_term[_MODE_INDEX[self.last]]])
+        zr = np.concatenate(
+            [ref.y_ref[self.midx, np.arange(self.N)].ravel(), ref.x_term[_MODE_INDEX[self.last]]]
+        )
         ur = ref.u_ref[self.midx, np.arange(self.N)]
         r = self.E @ x0 + self.z0 - zr
         f = self.MtQ2 @ r - 2.0 * self.Rvec * ur
@@ -343,11 +347,7 @@ class _SequenceQP:
         return (self.Sx @ x0 + self.Su @ U + self.sc).reshape(self.N + 1, self.n)
 
 
-
-
-def _split_equalities(
-    H: np.ndarray, K: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _split_equalities(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Split H x <= K into equalities (row pairs (h, k), (-h, -k), one row kept) and the other rows."""
     n = H.shape[1]
     used = np.zeros(len(K), dtype=bool)
@@ -549,8 +549,16 @@ def lon_spec(model: VehicleModel, cfg: MPCConfig, N: int | None = None) -> Subsy
     modes = {
         Mode.FF: ModeSpec(Qff, cfg.r_lon, Hff, hff, term_ff, S_ff, np.zeros((1, 1)), *none),
         Mode.PI: ModeSpec(
-            Qpi, cfg.r_lon, Hrate, hrate, term_pi, np.array([[0.0], [0.0], [1.0], [0.0]]), L_pi,
-            Hrule, hrule, cfg.rule_start,
+            Qpi,
+            cfg.r_lon,
+            Hrate,
+            hrate,
+            term_pi,
+            np.array([[0.0], [0.0], [1.0], [0.0]]),
+            L_pi,
+            Hrule,
+            hrule,
+            cfg.rule_start,
         ),
     }
     return SubsystemSpec("lon", pwa, modes, u_max, N)
@@ -622,7 +630,9 @@ def force_reference(model: VehicleModel, cfg: MPCConfig, force: float | None) ->
     return float(min(max(f, lo), hi)) if math.isfinite(f) else f
 
 
-def lon_reference(model: VehicleModel, cfg: MPCConfig, ref: Reference, x0: np.ndarray, N: int) -> MPCReference:
+def lon_reference(
+    model: VehicleModel, cfg: MPCConfig, ref: Reference, x0: np.ndarray, N: int
+) -> MPCReference:
     """Longitudinal references: FF tracks x (ramped by vx), PI tracks F_ref with x pinned at 0.
 
     FF: y_ref = [x_ref + vx k Ts, vx, theta_v, 0, -], theta_v = -lambda vx / g (steady-velocity tilt).

@@ -178,8 +178,6 @@ class CoupledSolution:
     brake_relaxed: bool = False  # the braking constraint had to be dropped (plain (14) solved)
 
 
-
-
 class CoupledMPC:
     """The obstacle-avoiding hybrid MPC (14) on the coupled automaton, predicting free flight FF^N.
 

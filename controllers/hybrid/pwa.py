@@ -72,7 +72,9 @@ class PWASystem:
         """Output dimension."""
         return self.modes[Mode.FF].C.shape[0]
 
-    def step(self, mode: Mode | str, x: np.ndarray, u: float, prev_mode: Mode | str | None = None) -> np.ndarray:
+    def step(
+        self, mode: Mode | str, x: np.ndarray, u: float, prev_mode: Mode | str | None = None
+    ) -> np.ndarray:
         """One sample of (6) in ``mode``; if prev_mode is FF and mode PI the docking reset applies first."""
         mode = Mode(mode)
         if prev_mode is not None and Mode(prev_mode) is Mode.FF and mode is Mode.PI:
