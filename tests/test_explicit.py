@@ -36,8 +36,9 @@ def test_explicit_equals_online_on_random_states(table: Path) -> None:
     res = verify_explicit(1000, seed=11, model=MODEL, table_path=table)
     for sub in ("lon", "lat", "alt"):
         r = res[sub]
-        assert r["states"] == 1000
-        assert r["in_domain"] >= 950, r  # states inside the envelope with no region: online fallback
+        assert r["compared"] == 1000, r  # drawn past the states the table cannot answer
+        assert r["off_manifold"] + r["no_region"] <= 50, r  # those: online fallback
+        assert r["sampled"] == 1000 + r["off_manifold"] + r["no_region"]
         assert r["exact_over_tol"] == 0, r  # |u_explicit - u_exact| <= 1e-6 on every in-domain state
         assert r["exact_max_du"] < 1e-6
         assert r["sequential_vs_indexed_differ"] == 0  # the index returns Algorithm 1's input

@@ -80,6 +80,12 @@ def accurate_online(
     return True, float(np.clip(best[1], -mpc.spec.u_max, mpc.spec.u_max))
 
 
+def _off_manifold(tables: dict[Mode, Table], mode: Mode, x0: np.ndarray, mref: MPCReference) -> bool:
+    """Whether the table cannot answer because the reference is off its parameter manifold."""
+    t = tables.get(mode)
+    return t is None or t.parameters(x0, mref) is None
+
+
 def _stats(us: list[float]) -> dict[str, float]:
     a = np.array(us) * 1e6
     return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "n": float(a.size)}
@@ -239,7 +245,7 @@ def bench_closed_loop(
     for sub in SUBSYSTEMS:
         ex = ExplicitMPC(mpcs[sub], tables[sub], "indexed")
         seq = ExplicitMPC(mpcs[sub], tables[sub], "sequential")
-        times, hits = [], 0
+        times, hits, off = [], 0, 0
         for j, (mode, x0, mref, si) in enumerate(calls[sub]):
             t0 = time.perf_counter()
             u, ok, _, _ = ex.law(x0, mode, mref, si)
@@ -248,8 +254,15 @@ def bench_closed_loop(
                 us, oks, _, _ = seq.law(x0, mode, mref, si)
                 differ += int(ok != oks or (ok and abs(u - us) > 1e-9))
             hits += int(ok)
+            off += int(not ok and _off_manifold(tables[sub], mode, x0, mref))
             ex.u_prev = seq.u_prev = u
-        per[sub] = {**_stats(times), "in_domain": float(hits), "partial_online": float(ex.n_partial_online)}
+        per[sub] = {
+            **_stats(times),
+            "in_domain": float(hits),
+            "off_manifold": float(off),
+            "no_region": float(len(times) - hits - off),
+            "partial_online": float(ex.n_partial_online),
+        }
     per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
     per["sequential_vs_indexed_differ"] = differ
     out["explicit"]["indexed"] = per
@@ -264,26 +277,40 @@ def bench_closed_loop(
 def verify_explicit(
     n_states: int, seed: int, model: VehicleModel | None = None, table_path: str | Path | None = None
 ) -> dict[str, Any]:
-    """Agreement of the explicit input (indexed; sequential on a subset) with the online input."""
+    """Agreement of the explicit input (indexed; sequential on a subset) with the online input, on
+    ``n_states`` seeded online-feasible states per subsystem at which the table answers.
+
+    Feasible samples the table cannot answer are drawn past, not compared, and counted by cause:
+    ``off_manifold`` (a reference the table's parameterisation does not span; the controller solves
+    those online) and ``no_region`` (Algorithm 1's out-of-domain case)."""
     model = VehicleModel() if model is None else model
     specs, tables, path, mpcs = _tables(model, table_path)
     layouts = {s: tables[s][next(iter(tables[s]))].layout for s in SUBSYSTEMS if tables[s]}
     raws = {s: [raw_qp(q, layouts[s]) for q in mpcs[s]._qps] for s in layouts}
-    cases = envelope_cases(specs, mpcs, n_states, seed)
+    # a few per cent of spare samples for the ones the table cannot answer (0.3 % measured on lon)
+    cases = envelope_cases(specs, mpcs, n_states + n_states // 20 + 50, seed)
     out: dict[str, Any] = {"table": str(path), "n_states": n_states, "seed": seed, "tolerance": 1e-6}
     for sub in layouts:
         ex = ExplicitMPC(mpcs[sub], tables[sub], "indexed")
         exs = ExplicitMPC(mpcs[sub], tables[sub], "sequential")
-        du_exact, du_mpc, n_in, n_bad, n_bad_mpc, n_seq_diff = [], [], 0, 0, 0, 0
-        for j, (_, mode, x0, mref) in enumerate(cases[sub]):
+        du_exact: list[float] = []
+        du_mpc: list[float] = []
+        n_bad = n_bad_mpc = n_seq_diff = 0
+        n_sampled = n_off = n_none = 0
+        for _, mode, x0, mref in cases[sub]:
+            if len(du_exact) >= n_states:
+                break
+            n_sampled += 1
             si = _seq_index(mpcs[sub], sub, mode)
             u, ok, _, _ = ex.law(x0, mode, mref, si)
-            if j < 500:
+            if n_sampled <= 500:
                 us, oks, _, _ = exs.law(x0, mode, mref, si)
                 n_seq_diff += int(oks != ok or (ok and abs(us - u) > 1e-9))
             if not ok:
+                off = _off_manifold(tables[sub], mode, x0, mref)
+                n_off += int(off)
+                n_none += int(not off)
                 continue
-            n_in += 1
             okx, ux = accurate_online(mpcs[sub], raws[sub], x0, mode, mref, si)
             d = abs(u - ux) if okx else math.inf
             du_exact.append(d)
@@ -294,8 +321,10 @@ def verify_explicit(
         a = np.array(du_exact) if du_exact else np.array([math.nan])
         b = np.array(du_mpc) if du_mpc else np.array([math.nan])
         out[sub] = {
-            "states": len(cases[sub]),
-            "in_domain": n_in,
+            "compared": len(du_exact),
+            "sampled": n_sampled,
+            "off_manifold": n_off,
+            "no_region": n_none,
             "exact_max_du": float(np.max(a)),
             "exact_p99_du": float(np.percentile(a, 99)),
             "exact_over_tol": n_bad,
