@@ -50,7 +50,6 @@ def test_algorithm1_out_of_domain_keeps_previous_input(table: Path) -> None:
     zeta = np.array(t.spec.hi) + 1.0  # outside the envelope box
     theta = np.zeros(t.T.shape[1])
     assert table_traversal(t, zeta, theta, 0.123) == (0.123, False, -1)
-    assert t.lookup(zeta, theta, 0.123) == (0.123, False, -1)
     # the compiled kernel: a v whose reference is off the table's manifold, and one on it with no region
     assert t.evaluate(t.v_c + 1.0, -1, 0.123)[1] == STATUS_OFF_MANIFOLD
     specs = build_specs(MODEL)

@@ -3,7 +3,8 @@
 ``bench_explicit`` times, on seeded random feasible states of each table's envelope, one step of each
 subsystem as the controller runs it (lon: every admissible sequence; lat/alt: along the constant-mode
 sequence), for the online solvers (mpc.py's HybridMPC.solve), the explicit law by Algorithm 1
-(``table_traversal``) and by the k-d index (``Table.lookup``), from (x0, mode, mref) to u0.
+(``table_traversal``) and indexed (search trees and the compiled kernel, ``Table.evaluate``), from
+(x0, mode, mref) to u0.
 ``verify_explicit`` compares the explicit input with (a) the exact optimum of mpc.py's QPs (rows
 normalised, daqp primal tolerance 1e-10, same sequence selection as HybridMPC.solve) and (b) mpc.py's
 own solve. Times in microseconds, wall clock, this process.

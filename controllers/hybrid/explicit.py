@@ -407,64 +407,9 @@ class Table:
         self.last_hits = k.hits[:nh].copy()
         return u, status, r
 
-    def lookup(
-        self, zeta: np.ndarray, theta: np.ndarray, u_prev: float, part_mask: np.ndarray | None = None
-    ) -> tuple[float, bool, int]:
-        """Indexed Algorithm 1 at given parameters (zeta, theta), through the same search trees as
-        :meth:`evaluate`, in Python: (u0, in_domain, region)."""
-        trees = self.index()
-        parts = range(self.seq_index.size) if part_mask is None else np.flatnonzero(part_mask)
-        cand = np.concatenate([trees.locate(zeta, int(p)) for p in parts] + [np.zeros(0, dtype=np.int64)])
-        hit = [
-            int(r)
-            for r in cand
-            if np.all(
-                self.Hc[self.ptr[r] : self.ptr[r + 1]] @ zeta
-                <= self.Kc[self.ptr[r] : self.ptr[r + 1]] + INSIDE_TOL
-            )
-        ]
-        self.last_hits = np.array(sorted(hit), dtype=np.int64)
-        if not hit:
-            return u_prev, False, -1
-        return self._choose(self.last_hits, zeta, theta, u_prev)
-
-    def _choose(
-        self, hit: np.ndarray, zeta: np.ndarray, theta: np.ndarray, u_prev: float
-    ) -> tuple[float, bool, int]:
-        """Algorithm 1's comparison over ``hit`` (sorted region ids)."""
-        sc = self.seq_costs(theta)
-        us = self.FU[hit, 0] @ zeta + self.GU[hit, 0]
-        Js = (
-            np.einsum("rj,j->r", np.einsum("i,rij->rj", zeta, self.Qz[hit]), zeta)
-            + self.fz[hit] @ zeta
-            + self.gz[hit]
-            + sc[self.part[hit]]
-        )
-        return _select(hit, us, Js, u_prev, self.u_max, self.R_p)
-
 
 def _clip(u: float, u_max: float) -> float:
     return float(min(max(u, -u_max), u_max))
-
-
-def _select(
-    ids: np.ndarray, us: np.ndarray, Js: np.ndarray, u_prev: float, u_max: float, R_p: float
-) -> tuple[float, bool, int]:
-    """The comparison loop of Algorithm 1 over candidate regions in table order."""
-    J_min = math.inf
-    u_opt = u_prev
-    best = -1
-    order = np.argsort(ids, kind="stable")
-    for j in order:
-        J_r, u_r = float(Js[j]), float(us[j])
-        tie = TIE_TOL * (1.0 + abs(J_r))
-        if J_r < J_min - tie:  # noqa: SIM114 - Algorithm 1's two branches, as printed
-            J_min, u_opt, best = J_r, u_r, int(ids[j])
-        elif abs(J_r - J_min) <= tie and u_r * R_p * u_r <= u_opt * R_p * u_opt:
-            J_min, u_opt, best = J_r, u_r, int(ids[j])
-    if best < 0:
-        return u_prev, False, -1
-    return _clip(u_opt, u_max), True, best
 
 
 def table_traversal(
