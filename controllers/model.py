@@ -153,12 +153,20 @@ class VehicleModel:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> VehicleModel:
-        """Load overrides from a YAML file (flat mapping of field names); unknown key -> ValueError."""
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh) or {}
+        """Load overrides from a YAML file (flat mapping of field names); unknown key, bad value or broken
+        YAML -> ValueError (one line, naming the file)."""
+        try:
+            with open(path, encoding="utf-8") as fh:
+                data = yaml.safe_load(fh) or {}
+        except yaml.YAMLError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise ValueError(f"{path}: not valid YAML ({first})") from None
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a mapping of VehicleModel keys")
-        return cls.from_mapping(data)
+        try:
+            return cls.from_mapping(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     def to_yaml(self, path: str | Path) -> None:
         """Write every field as a flat YAML mapping (round-trips through :meth:`from_yaml`); tau_* in s."""

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -258,11 +257,8 @@ class Runner:
         # the key), not a controller that died at start-up (exit 1, with the reason only in its log).
         try:
             VehicleModel.from_yaml(p)
-        except yaml.YAMLError as exc:
-            first = str(exc).strip().splitlines()[0]
-            raise ScenarioError(f"controller_model: {str(p)!r}: not valid YAML ({first})") from None
         except ValueError as exc:
-            raise ScenarioError(f"controller_model: {str(p)!r}: {exc}") from None
+            raise ScenarioError(f"controller_model: {exc}") from None
         return p.resolve()
 
     # -- recording helpers -------------------------------------------------------------------------
