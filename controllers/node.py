@@ -158,8 +158,7 @@ class Node:
             + self.link.stats.rx_bad
             + (self.can.rejected if self.can is not None else 0),
             "tactile_age_s": min(self.est.tactile_age_s(), 1e6),
-            "tactile_front": self.est.touch.get("front", math.nan),
-            "tactile_back": self.est.touch.get("back", math.nan),
+            **{f"tactile_{pad}": force for pad, force in self.est.touch.items()},
             "contact": 1.0 if e.contact else 0.0,
             "force_ref": math.nan if ref.force is None else float(ref.force),
         }

@@ -83,6 +83,10 @@ class DelayFit:
     tau_s: float
     vaf_pct: float
 
+    def model(self, f_hz: np.ndarray) -> np.ndarray:
+        """This fit's G(j 2 pi f)."""
+        return _model(np.array([self.b, self.bd, self.c]), 2 * np.pi * np.asarray(f_hz), self.tau_s)
+
 
 @dataclass
 class AxisFit:
@@ -113,16 +117,6 @@ class AxisFit:
     def model(self, f_hz: np.ndarray) -> np.ndarray:
         """The fitted G(j 2 pi f) (with the fixed delay)."""
         return _model(np.array([self.b, self.bd, self.c]), 2 * np.pi * np.asarray(f_hz), self.delay_s)
-
-    def model_with_delay(self, f_hz: np.ndarray) -> np.ndarray:
-        """The fitted G(j 2 pi f) with the fitted dead time (c free)."""
-        d = self.with_delay
-        return _model(np.array([d.b, d.bd, d.c]), 2 * np.pi * np.asarray(f_hz), d.tau_s)
-
-    def model_written(self, f_hz: np.ndarray) -> np.ndarray:
-        """G(j 2 pi f) of the model written to the VehicleModel file (c = b, dead time)."""
-        d = self.written
-        return _model(np.array([d.b, d.bd, d.c]), 2 * np.pi * np.asarray(f_hz), d.tau_s)
 
     def summary(self) -> dict[str, Any]:
         """Plain-data view (no arrays), for the side file."""
@@ -512,7 +506,7 @@ def bode_plot(fit: AxisFit, out: Path) -> None:
     w = fit.written
     fig, (ax_m, ax_p, ax_c) = plt.subplots(3, 1, sharex=True, figsize=(7, 8), height_ratios=[3, 3, 1.5])
     ax_m.semilogx(fit.f_hz, 20 * np.log10(np.abs(fit.frf)), "o", ms=3, label="data (ETFE)")
-    gd = fit.model_written(fm)
+    gd = w.model(fm)
     ax_m.semilogx(fm, 20 * np.log10(np.abs(gm)), "-", label=f"(1) alone (VAF {fit.vaf_pct:.1f} %)")
     ax_m.semilogx(
         fm, 20 * np.log10(np.abs(gd)), "--", label=f"(1) + dead time, c = b (VAF {w.vaf_pct:.1f} %)"
