@@ -1,246 +1,73 @@
-"""``hil``: run scenarios, recover recordings, benchmark.
+"""``hil``: run scenarios, review and export recordings, inject faults, benchmark.
 
 Exit codes: 0 every check passed, 1 a check failed (or the run ended in an error verdict), 2 bad input.
+
+Each subcommand lives in its own module with ``register(subparsers)``; only the module of the command
+being run is imported, so ``hil --help`` and a bad-input rejection do not pay for MuJoCo, scipy or
+matplotlib.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
-import time
-from pathlib import Path
 
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
-
-from hil.recording import RecordingError, recover
-from hil.runner import RunResult, StartInfo, check_table, run
-from hil.scenario import Scenario, ScenarioError, load_scenario
-from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
+__all__ = ["COMMANDS", "build_parser", "main"]
 
 EXIT_PASS, EXIT_FAIL, EXIT_INPUT = 0, 1, 2
 
-
-def _print_result(console: Console, res: RunResult) -> None:
-    table = Table(title=f"{res.scenario} (seed {res.seed})", show_lines=False)
-    for col in ("check", "measured", "bound", "result"):
-        table.add_column(col)
-    for name, measured, bound, ok in check_table(res.verdict.checks):
-        table.add_row(name, measured, bound, f"[green]{ok}[/]" if ok == "PASS" else f"[red]{ok}[/]")
-    console.print(table)
-    colour = "green" if res.verdict.passed else "red"
-    console.print(
-        f"[{colour}]{'PASS' if res.verdict.passed else 'FAIL'}[/]: {res.verdict.reason}\n"
-        f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, real-time factor {res.realtime_factor:.1f}x "
-        f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
-        f"recording: {res.recording}"
-    )
+#: name -> (module with ``register(sub)``, one-line help shown by ``hil --help``)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("hil.commands.run", "run scenarios (files or directories)"),
+    "review": ("hil.review", "review a recording: status, topics, faults, checks, verdict (exit = verdict)"),
+    "report": ("hil.report", "one static HTML page for a directory of recordings"),
+    "export": ("hil.export", "export a recording: MAVLink .tlog, CAN .asc/.blf, CSV, Foxglove layout"),
+    "recover": ("hil.commands.recover", "rebuild an indexed MCAP file from a truncated one"),
+    "inject": ("hil.inject", "inject a failure into a running harness (MAVSDK Failure plugin)"),
+    "identify": ("hil.identify", "grey-box identification of the attitude model (1) from a recording"),
+    "bench": ("hil.commands.bench", "benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)"),
+}
 
 
-def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenario) -> RunResult:
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-        disable=args.quiet,
-    ) as prog:
-        task = prog.add_task(sc.name, total=sc.duration_s)
-        plain = not console.is_terminal and not args.quiet
-        wall_start = time.monotonic()
-
-        def progress(t: float, total: float) -> None:
-            prog.update(task, completed=t)
-            if plain and abs(t - round(t)) < 1e-9:
-                # Without a terminal (CI logs, pipes), a plain line per sim second instead of the bar.
-                sys.stderr.write(
-                    f"[hil] {sc.name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n"
-                )
-                sys.stderr.flush()
-
-        return run(
-            sc,
-            Path(args.out),
-            seed=args.seed,
-            clock_mode=args.clock,
-            controller=args.controller,
-            scenario_path=path,
-            on_progress=progress,
-            gcs_port=args.gcs_port,
-            gcs_wait_s=args.gcs_wait,
-            on_start=_announce_gcs,
-        )
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first word that is not an option), if any."""
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in COMMANDS else None
+    return None
 
 
-def _announce_gcs(info: StartInfo) -> None:
-    if info.gcs_port is not None:  # one line a script can read (tests pass --gcs-port 0)
-        sys.stdout.write(
-            f"ground station: udp 127.0.0.1:{info.gcs_port} (udpout://127.0.0.1:{info.gcs_port})\n"
-        )
-        sys.stdout.flush()
-
-
-def _passthrough(args: argparse.Namespace) -> list[str]:
-    out = ["--out", args.out]
-    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
-        if value is not None:
-            out += [flag, str(value)]
-    return out
-
-
-def cmd_run(args: argparse.Namespace, console: Console) -> int:
-    paths: list[Path] = []
-    for p in args.scenarios:
-        path = Path(p)
-        paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
-    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
-    wall0 = time.monotonic()
-    entries: list[SuiteEntry] = []
-    if args.jobs > 1 and len(scenarios) > 1:
-
-        def done(e: SuiteEntry) -> None:
-            mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
-            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
-
-        entries = run_parallel(paths, args.jobs, _passthrough(args), done)
-    else:
-        for path, sc in scenarios:
-            res = _run_one(args, console, path, sc)
-            _print_result(console, res)
-            entries.append(SuiteEntry.from_result(path, res))
-    wall = time.monotonic() - wall0
-    if len(entries) > 1:
-        t = Table(title="summary")
-        for col in ("scenario", "verdict", "reason", "sim s", "wall s", "RTF"):
-            t.add_column(col)
-        for e in entries:
-            t.add_row(
-                e.scenario,
-                "PASS" if e.passed else "FAIL",
-                e.reason,
-                f"{e.sim_time_s:.1f}",
-                f"{e.wall_time_s:.1f}",
-                f"{e.realtime_factor:.1f}",
-            )
-        console.print(t)
-        sim = sum(e.sim_time_s for e in entries)
-        console.print(
-            f"suite: {len(entries)} scenarios, {sum(e.passed for e in entries)} passed, sim {sim:.1f} s, "
-            f"wall {wall:.1f} s, real-time factor {sim / wall:.1f}x (--jobs {args.jobs})"
-        )
-    if args.junit:
-        write_junit(entries, Path(args.junit))
-    if args.result_json:
-        write_results(entries, Path(args.result_json))
-    return max((e.exit_code for e in entries), default=EXIT_PASS)
-
-
-def cmd_recover(args: argparse.Namespace, console: Console) -> int:
-    rep = recover(Path(args.src), Path(args.dst))
-    console.print(
-        f"recovered {rep.messages} messages on {rep.channels} channels into {args.dst}"
-        + (" (input was truncated)" if rep.truncated else "")
-    )
-    return EXIT_PASS
-
-
-def cmd_bench(args: argparse.Namespace, console: Console) -> int:
-    if args.what == "controller":
-        from controllers.hybrid.bench import bench_online
-
-        result = bench_online(args.states, args.seed)
-        if args.verify:
-            from controllers.hybrid.bench_explicit import verify_explicit
-
-            result["verify"] = verify_explicit(args.verify, args.seed)
-    else:
-        sc = load_scenario(args.scenario)
-        res = run(
-            sc, Path(args.out), seed=args.seed, controller=args.controller, scenario_path=Path(args.scenario)
-        )
-        result = {
-            "scenario": res.scenario,
-            "passed": res.verdict.passed,
-            "sim_time_s": res.sim_time_s,
-            "wall_time_s": res.wall_time_s,
-            "loop_wall_s": res.loop_wall_s,
-            "realtime_factor": res.realtime_factor,
-        }
-    if args.json:
-        sys.stdout.write(json.dumps(result, indent=2) + "\n")
-    else:
-        console.print_json(json.dumps(result))
-    return EXIT_PASS
-
-
-# Modules that add their own subcommand: each has ``register(subparsers)`` setting ``func(args, console)``.
-_COMMAND_MODULES: tuple[str, ...] = ("hil.review", "hil.export", "hil.report", "hil.inject", "hil.identify")
-
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``hil`` parser; the full sub-parser only for the command in ``argv`` (all of them when None)."""
     p = argparse.ArgumentParser(
         prog="hil", description="aerial-hil: HIL test harness for contact-inspection aerial robots"
     )
-    sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run scenarios (files or directories)")
-    r.add_argument("scenarios", nargs="+")
-    r.add_argument("--out", default="runs", help="directory for recordings (default: runs/)")
-    r.add_argument("--seed", type=int, help="override the scenario's seed")
-    r.add_argument("--clock", choices=("lockstep", "realtime"))
-    r.add_argument(
-        "--controller", help="built-in name (baseline, hybrid-online, hybrid-explicit) or a command line"
-    )
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    r.add_argument(
-        "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
-    )
-    r.add_argument(
-        "--gcs-port",
-        type=int,
-        help="ground-station UDP port on 127.0.0.1 (default: the scenario's, 14550; 0: a free one)",
-    )
-    r.add_argument(
-        "--gcs-wait",
-        type=float,
-        help="hold sim time 0 up to this many wall seconds for a ground station to connect",
-    )
-    r.add_argument("--junit", help="write a JUnit XML report here")
-    r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")
-    r.set_defaults(func=cmd_run)
-    c = sub.add_parser("recover", help="rebuild an indexed MCAP file from a truncated one")
-    c.add_argument("src")
-    c.add_argument("dst")
-    c.set_defaults(func=cmd_recover)
-    b = sub.add_parser("bench", help="benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)")
-    b.add_argument("what", choices=("controller", "run"))
-    b.add_argument("--scenario", default="scenarios/hover.yaml")
-    b.add_argument("--controller")
-    b.add_argument("--out", default="runs")
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--states", type=int, default=500)
-    b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
-    b.add_argument("--json", action="store_true")
-    b.set_defaults(func=cmd_bench)
-    for name in _COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    chosen = None if argv is None else _chosen(argv)
+    for name, (module, help_) in COMMANDS.items():
+        if argv is None or name == chosen:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=help_, add_help=False)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``hil``."""
-    args = build_parser().parse_args(argv)
-    console = Console(stderr=False)
+    from hil.errors import InputError
+
+    rest = sys.argv[1:] if argv is None else argv
     try:
-        return int(args.func(args, console))
-    except (ScenarioError, RecordingError) as exc:
+        args = build_parser(rest).parse_args(rest)
+        from rich.console import Console
+
+        return int(args.func(args, Console(stderr=False)))
+    except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return EXIT_INPUT
     except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
         return EXIT_FAIL
 
 

@@ -31,13 +31,15 @@ from mcap.records import Attachment, Channel, Footer, Header, McapRecord, Messag
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from hil.errors import InputError
+
 #: Name of the metadata record the recorder writes first: t0 and the time convention.
 RECORDING_METADATA = "hil.recording"
 
 _P = TypeVar("_P", bound=ProtoMessage)
 
 
-class RecordingError(Exception):
+class RecordingError(InputError):
     """A recording could not be written or read; the message is one line naming the file."""
 
 

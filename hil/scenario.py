@@ -10,13 +10,14 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from faults.spec import DockedWithin, EstimatorError, FaultSpec, FaultTookEffect
+from hil.errors import InputError
 from hil.excitation import ExcitationCfg
 from hil.links.can_route import LinksCfg, NoStaleContactClaim
 
 Vec3 = tuple[float, float, float]
 
 
-class ScenarioError(Exception):
+class ScenarioError(InputError):
     """Bad scenario input; the message is one line: ``file: key: what was expected``."""
 
 

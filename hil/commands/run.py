@@ -1,0 +1,175 @@
+"""``hil run``: run scenario files or directories, one at a time or ``--jobs N`` at once."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from rich.console import Console
+from rich.table import Table
+
+from hil.scenario import Scenario, load_scenario
+
+if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
+    from hil.runner import RunResult, StartInfo
+
+__all__ = ["register"]
+
+EXIT_PASS = 0
+
+
+def _print_result(console: Console, res: RunResult) -> None:
+    from hil.runner import check_table
+
+    table = Table(title=f"{res.scenario} (seed {res.seed})", show_lines=False)
+    for col in ("check", "measured", "bound", "result"):
+        table.add_column(col)
+    for name, measured, bound, ok in check_table(res.verdict.checks):
+        table.add_row(name, measured, bound, f"[green]{ok}[/]" if ok == "PASS" else f"[red]{ok}[/]")
+    console.print(table)
+    colour = "green" if res.verdict.passed else "red"
+    console.print(
+        f"[{colour}]{'PASS' if res.verdict.passed else 'FAIL'}[/]: {res.verdict.reason}\n"
+        f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, real-time factor {res.realtime_factor:.1f}x "
+        f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
+        f"recording: {res.recording}"
+    )
+
+
+def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenario) -> RunResult:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from hil.runner import run
+
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=args.quiet,
+    ) as prog:
+        task = prog.add_task(sc.name, total=sc.duration_s)
+        plain = not console.is_terminal and not args.quiet
+        wall_start = time.monotonic()
+
+        def progress(t: float, total: float) -> None:
+            prog.update(task, completed=t)
+            if plain and abs(t - round(t)) < 1e-9:
+                # Without a terminal (CI logs, pipes), a plain line per sim second instead of the bar.
+                sys.stderr.write(
+                    f"[hil] {sc.name}: t={t:.1f}/{total:.1f} s sim, wall {time.monotonic() - wall_start:.2f} s\n"
+                )
+                sys.stderr.flush()
+
+        return run(
+            sc,
+            Path(args.out),
+            seed=args.seed,
+            clock_mode=args.clock,
+            controller=args.controller,
+            scenario_path=path,
+            on_progress=progress,
+            gcs_port=args.gcs_port,
+            gcs_wait_s=args.gcs_wait,
+            on_start=_announce_gcs,
+        )
+
+
+def _announce_gcs(info: StartInfo) -> None:
+    if info.gcs_port is not None:  # one line a script can read (tests pass --gcs-port 0)
+        sys.stdout.write(
+            f"ground station: udp 127.0.0.1:{info.gcs_port} (udpout://127.0.0.1:{info.gcs_port})\n"
+        )
+        sys.stdout.flush()
+
+
+def _passthrough(args: argparse.Namespace) -> list[str]:
+    out = ["--out", args.out]
+    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
+        if value is not None:
+            out += [flag, str(value)]
+    return out
+
+
+def cmd_run(args: argparse.Namespace, console: Console) -> int:
+    """Validate every scenario file first, then run them; the exit code is the worst verdict's."""
+    paths: list[Path] = []
+    for p in args.scenarios:
+        path = Path(p)
+        paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
+    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
+
+    wall0 = time.monotonic()
+    entries: list[SuiteEntry] = []
+    if args.jobs > 1 and len(scenarios) > 1:
+
+        def done(e: SuiteEntry) -> None:
+            mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
+            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
+
+        entries = run_parallel(paths, args.jobs, _passthrough(args), done)
+    else:
+        for path, sc in scenarios:
+            res = _run_one(args, console, path, sc)
+            _print_result(console, res)
+            entries.append(SuiteEntry.from_result(path, res))
+    wall = time.monotonic() - wall0
+    if len(entries) > 1:
+        t = Table(title="summary")
+        for col in ("scenario", "verdict", "reason", "sim s", "wall s", "RTF"):
+            t.add_column(col)
+        for e in entries:
+            t.add_row(
+                e.scenario,
+                "PASS" if e.passed else "FAIL",
+                e.reason,
+                f"{e.sim_time_s:.1f}",
+                f"{e.wall_time_s:.1f}",
+                f"{e.realtime_factor:.1f}",
+            )
+        console.print(t)
+        sim = sum(e.sim_time_s for e in entries)
+        console.print(
+            f"suite: {len(entries)} scenarios, {sum(e.passed for e in entries)} passed, sim {sim:.1f} s, "
+            f"wall {wall:.1f} s, real-time factor {sim / wall:.1f}x (--jobs {args.jobs})"
+        )
+    if args.junit:
+        write_junit(entries, Path(args.junit))
+    if args.result_json:
+        write_results(entries, Path(args.result_json))
+    return max((e.exit_code for e in entries), default=EXIT_PASS)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``hil run`` to the CLI."""
+    r = sub.add_parser("run", help="run scenarios (files or directories)")
+    r.add_argument("scenarios", nargs="+")
+    r.add_argument("--out", default="runs", help="directory for recordings (default: runs/)")
+    r.add_argument("--seed", type=int, help="override the scenario's seed")
+    r.add_argument("--clock", choices=("lockstep", "realtime"))
+    r.add_argument(
+        "--controller", help="built-in name (baseline, hybrid-online, hybrid-explicit) or a command line"
+    )
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
+    )
+    r.add_argument(
+        "--gcs-port",
+        type=int,
+        help="ground-station UDP port on 127.0.0.1 (default: the scenario's, 14550; 0: a free one)",
+    )
+    r.add_argument(
+        "--gcs-wait",
+        type=float,
+        help="hold sim time 0 up to this many wall seconds for a ground station to connect",
+    )
+    r.add_argument("--junit", help="write a JUnit XML report here")
+    r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")
+    r.set_defaults(func=cmd_run)
