@@ -8,9 +8,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from hil.links.contract import ControllerConfig
+
+__all__ = ["ControlInput", "ControlOutput", "Controller", "Reference", "rotate_by_yaw"]
 
 
 @dataclass(frozen=True)
@@ -65,12 +70,23 @@ class ControlOutput:
 
 
 class Controller(Protocol):
-    """A control law run by ``controllers.node`` once per tick."""
+    """A control law: what a user writes to put a controller under test (the SDK's one interface).
+
+    The runtime (controllers.runtime) constructs it, with ``model=VehicleModel`` when the constructor takes
+    a ``model`` argument and with no argument otherwise, calls ``reset(config)`` once with the run's
+    :class:`hil.links.contract.ControllerConfig`, then ``step`` once per control tick. Heartbeats, ticks,
+    stamps, the estimator, internals and shutdown are the runtime's. An exception from ``step`` ends the
+    run with the verdict "controller error" and the traceback in the controller log.
+    """
 
     name: str
 
+    def reset(self, config: ControllerConfig) -> None:
+        """Start of a run: the surface, guards, control period and lockstep flag of this run."""
+        ...
+
     def step(self, inp: ControlInput) -> ControlOutput:
-        """Compute the setpoint for one tick."""
+        """The setpoint for one tick: attitude references (rad) and total thrust (N)."""
         ...
 
 

@@ -14,6 +14,7 @@ from scipy.linalg import expm, solve_discrete_are
 
 from controllers.base import ControlInput, ControlOutput, rotate_by_yaw
 from controllers.model import VehicleModel
+from hil.links.contract import ControllerConfig
 
 TILT_LIMIT_RAD = math.radians(30.0)
 THRUST_DEV_LIMIT_N = 5.0
@@ -39,9 +40,8 @@ class Baseline:
 
     name = "baseline"
 
-    def __init__(self, model: VehicleModel) -> None:
-        self.model = model
-        m = model
+    def __init__(self, model: VehicleModel | None = None) -> None:
+        self.model = m = VehicleModel() if model is None else model
         ts = m.Ts
         q4 = 10.0 * np.diag([132.0, 18.5, 1.05, 0.2])  # DESIGN §8 weights
         r1 = np.array([[0.165]])
@@ -56,6 +56,9 @@ class Baseline:
         a_alt = np.array([[0, 1], [0, -m.lambda_alt_ff]], float)
         b_alt = np.array([[0], [-1.0 / m.m]])
         self.k_alt = dlqr(*_c2d(a_alt, b_alt, ts), np.diag([400.0, 40.0]), np.array([[0.5]]))
+
+    def reset(self, config: ControllerConfig | None = None) -> None:
+        """Nothing to reset: the LQR law is stateless."""
 
     def step(self, inp: ControlInput) -> ControlOutput:
         r = inp.ref

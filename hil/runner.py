@@ -12,10 +12,8 @@ import json
 import math
 import os
 import shlex
-import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,7 +33,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from controllers.model import VehicleModel
 from faults.engine import FaultEngine
-from hil import topics
+from hil import controller_process, topics
 from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
@@ -63,7 +61,6 @@ from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
-BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
 
 
 class RunInterrupted(Exception):
@@ -100,43 +97,6 @@ class StartInfo:
     controller_pid: int
     recording: Path
     gcs_port: int | None = None  # the ground-station endpoint (hil.gcs), None when off
-
-
-def controller_command(
-    spec: str | list[str], mavlink_url: str, config: Path, model: Path | None = None
-) -> list[str]:
-    """The argv of the controller: a built-in name, or any command line.
-
-    ``model``: a VehicleModel YAML (e.g. identified attitude parameters) handed to a built-in as ``--model``.
-
-    A command line may use ``{mavlink_url}`` and ``{config}``; both are also in the environment as
-    HIL_MAVLINK_URL and HIL_CONFIG. Raises ScenarioError when the program does not exist.
-    """
-    if isinstance(spec, str) and spec in BUILTIN_CONTROLLERS:
-        return [
-            sys.executable,
-            "-m",
-            "controllers.node",
-            "--controller",
-            spec,
-            "--mavlink",
-            mavlink_url,
-            "--config",
-            str(config),
-        ] + ([] if model is None else ["--model", str(model)])
-    argv = shlex.split(spec) if isinstance(spec, str) else list(spec)
-    if not argv:
-        raise ScenarioError(
-            f"controller: empty command (expected one of {', '.join(BUILTIN_CONTROLLERS)} or a command line)"
-        )
-    argv = [a.replace("{mavlink_url}", mavlink_url).replace("{config}", str(config)) for a in argv]
-    exe = argv[0]
-    found = shutil.which(exe) if os.sep not in exe else (exe if os.access(exe, os.X_OK) else None)
-    if found is None:
-        raise ScenarioError(
-            f"controller: command {exe!r} not found (expected one of {', '.join(BUILTIN_CONTROLLERS)} or an executable)"
-        )
-    return argv
 
 
 def _vehicle(sc: Scenario) -> VehicleParams:
@@ -218,6 +178,9 @@ class Runner:
         self._decoded: set[str] = set()
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
         self._answered_ms = -1
+        self._wrong_stamp: tuple[int, str] | None = (
+            None  # (tick, an answer stamped otherwise): named in the verdict
+        )
         self._answer_wall = 0.0
         self.loop_wall_s = 0.0
         self._last_contact: bool | None = None
@@ -365,7 +328,10 @@ class Runner:
                     self.log("warning", "setpoint with a non-finite field rejected")
                     continue
                 if self.lockstep and sp.t_ms != tick_ms:
-                    continue  # an answer to an older tick, after its deadline passed
+                    if sp.t_ms > self._answered_ms and (self._wrong_stamp or (-1,))[0] != tick_ms:
+                        self._wrong_stamp = (tick_ms, f"answered tick {tick_ms} with time_boot_ms {sp.t_ms}")
+                        self.log("warning", f"setpoint ignored: {self._wrong_stamp[1]}")
+                    continue  # not this tick's answer (a duplicate of an answered one is not named)
                 apply_us = self.plant.t_us + self.sc.clock.compute_delay_us
                 self._pending.append((apply_us, sp))
                 assert self.rec is not None
@@ -394,8 +360,7 @@ class Runner:
         code = self.proc.poll()
         if code is None:
             return None
-        how = f"signal {-code}" if code < 0 else f"code {code}"
-        return f"controller exited ({how}) at t={self.plant.t_us / 1e6:.3f} s"
+        return controller_process.describe_exit(code, self.plant.t_us / 1e6)
 
     def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
@@ -507,31 +472,20 @@ class Runner:
         path = self.out_dir / f"{self.sc.name}-s{self.seed}-{stamp}-{os.getpid()}.mcap"
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
-        surface = self.world.surface_x()
-        cfg_path.write_text(
-            json.dumps(
-                {
-                    "surface": None
-                    if surface is None
-                    else {"type": "plane", "x_ned": surface, "normal_ned": [-1, 0, 0]},
-                    "contact_offset_m": CONTACT_OFFSET_M,
-                    # Guard polyhedra (the paper's P_o: each obstacle grown by its margin), NED boxes.
-                    "guards_ned": [
-                        {
-                            "center": list(world_to_ned(np.array(o.center))),
-                            "half_size": [h + o.guard_margin_m for h in o.half_size],
-                        }
-                        for o in self.sc.world.obstacles
-                    ],
-                    "control_period_s": self.ctrl_period_us / 1e6,
-                    "lockstep": self.mode == "lockstep",
-                    "can": self.can.open(),  # bus parameters when a channel is routed over CAN
-                }
-            )
-        )
         self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
         url = f"udp:{LOOPBACK}:{self.link.port}"
-        argv = controller_command(self.controller_spec, url, cfg_path, self.controller_model)
+        # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
+        argv = controller_process.controller_command(
+            self.controller_spec, url, cfg_path, self.controller_model
+        )
+        cfg = controller_process.config_for(
+            self.sc,
+            control_period_s=self.ctrl_period_us / 1e6,
+            lockstep=self.mode == "lockstep",
+            can=self.can.open(),  # bus parameters when a channel is routed over CAN
+            contact_offset_m=CONTACT_OFFSET_M,
+        )
+        controller_process.write_config(cfg_path, cfg)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -681,6 +635,11 @@ class Runner:
                     return (
                         f"controller unresponsive: no answer to the tick at t={t / 1e6:.3f} s "
                         f"within {self.sc.clock.deadline_s:g} s"
+                        + (
+                            f": {self._wrong_stamp[1]}"
+                            if self._wrong_stamp and self._wrong_stamp[0] == tick_ms
+                            else ""
+                        )
                     )
             elif not clock.lockstep:
                 self.link.flush()
@@ -693,18 +652,8 @@ class Runner:
         return None
 
     def _stop_controller(self) -> None:
-        p = self.proc
-        if p is None or p.poll() is not None:
-            return
-        try:
-            p.send_signal(signal.SIGCONT)  # a hung (SIGSTOPped) controller must be able to see SIGTERM
-            p.terminate()
-            p.wait(timeout=3)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=3)
-        except ProcessLookupError:
-            pass
+        if self.proc is not None:
+            controller_process.stop(self.proc)
 
     def _finish(self, rec: Recorder, v: Verdict) -> Path:
         t = self.plant.t_us

@@ -41,6 +41,7 @@ from controllers.hybrid.mpc import (
 )
 from controllers.hybrid.pwa import zoh
 from controllers.model import VehicleModel
+from hil.links.contract import ControllerConfig
 
 FORCE_RATE_N_S = 0.5  # largest change of the tracked contact force per second (N/s)
 # A docking plan that touches within this many samples (80 ms, the order of the closed-loop pitch's slow
@@ -68,6 +69,7 @@ class HybridOnline:
     """
 
     name = "hybrid-online"
+    obstacle_avoidance = True  # the runtime wraps it in the coupled law (14) when the config has guards
 
     def __init__(
         self, model: VehicleModel | None = None, solver: str = DEFAULT_SOLVER, config: MPCConfig | None = None
@@ -102,8 +104,8 @@ class HybridOnline:
         self._tick = 0
         self.n_touchdown = 0  # ticks spent in the touch-down
 
-    def reset(self) -> None:
-        """Back to free flight, counters kept."""
+    def reset(self, config: ControllerConfig | None = None) -> None:
+        """Back to free flight, counters kept (the run's config changes nothing the law holds)."""
         self.mode = Mode.FF
         self._xdot_prev = 0.0
         self._dock_plan = None

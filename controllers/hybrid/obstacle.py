@@ -70,6 +70,7 @@ from controllers.hybrid.mpc import (
 )
 from controllers.hybrid.pwa import PWASystem, pwa_system
 from controllers.model import VehicleModel
+from hil.links.contract import ControllerConfig
 
 NX = 10  # coupled state dimension
 NU = 3  # coupled input dimension: theta_r (rad), phi_r (rad), T_r (N, thrust deviation)
@@ -671,6 +672,10 @@ class ObstacleAvoidance:
     ) -> ObstacleAvoidance:
         """Build from the run's controller config (``guards_ned``, ``surface``, ``contact_offset_m``)."""
         return cls(inner, guards_from_config(cfg), model)
+
+    def reset(self, config: ControllerConfig | None = None) -> None:
+        """Start of a run: the wrapped law's reset (the guards came with the config already)."""
+        self.inner.reset(config)  # type: ignore[arg-type]
 
     def _distance(self, p: np.ndarray) -> float:
         return min((g.distance(p) for g in self.mpc.guards), default=math.inf)

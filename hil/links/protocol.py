@@ -3,18 +3,8 @@
 This module and its siblings in ``hil.links`` are the only part of ``hil`` the controller may import.
 All quantities on the wire are NED / FRD (see ``hil.links.frames``); every frame carries sim time.
 
-| direction      | message                       | rate   | content                                          |
-|----------------|-------------------------------|--------|--------------------------------------------------|
-| plant -> ctrl  | HEARTBEAT                     | 1 Hz   | vehicle alive, armed                             |
-| plant -> ctrl  | ATTITUDE_QUATERNION           | 250 Hz | q (FRD in NED), body rates rad/s                 |
-| plant -> ctrl  | HIGHRES_IMU                   | 250 Hz | specific force m/s^2 FRD, gyro rad/s FRD         |
-| plant -> ctrl  | ATT_POS_MOCAP                 | 100 Hz | position m NED, q                                |
-| plant -> ctrl  | NAMED_VALUE_FLOAT TAC_FRONT/BACK | 100 Hz | pad normal force N (> 0 means contact)        |
-| harness -> ctrl| SET_POSITION_TARGET_LOCAL_NED | 50 Hz  | reference position/velocity NED, yaw, force (afx, N, FORCE_SET bit) |
-| harness -> ctrl| SYSTEM_TIME                   | 50 Hz  | end of a control tick: answer now (time_boot_ms = tick) |
-| ctrl -> plant  | DEBUG_FLOAT_ARRAY "CTRL"      | 50 Hz  | controller internals (INTERNAL_FIELDS), sent before the setpoint |
-| ctrl -> plant  | SET_ATTITUDE_TARGET           | 50 Hz  | q reference, thrust normalised by THRUST_FULL_SCALE_N; time_boot_ms = tick answered |
-| ctrl -> plant  | HEARTBEAT                     | 1 Hz (sim) | onboard computer alive                       |
+The message table, units, timing and internals layout are the contract's (``hil.links.contract``,
+docs/controller-contract.md); this module packs and unpacks those messages.
 """
 
 from __future__ import annotations
@@ -26,50 +16,17 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from hil.links import contract
+from hil.links.contract import (
+    CONTROLLER_COMPONENT,
+    INTERNAL_FIELDS,
+    PLANT_COMPONENT,
+    PLANT_SYSTEM,
+    THRUST_FULL_SCALE_N,
+)
 from hil.links.frames import euler_to_quat, quat_to_euler
 
-PLANT_SYSTEM = 1
-PLANT_COMPONENT = mavlink2.MAV_COMP_ID_AUTOPILOT1
-CONTROLLER_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-THRUST_FULL_SCALE_N = 4 * 5.58  # SET_ATTITUDE_TARGET.thrust = 1.0 means this many newtons
 TACTILE_NAMES = {"front": "TAC_FRONT", "back": "TAC_BACK"}
-# DEBUG_FLOAT_ARRAY "CTRL" layout: index -> field; unknown internals are dropped, missing ones are NaN.
-INTERNAL_FIELDS = (
-    "mode_lon",
-    "mode_lat",
-    "mode_alt",
-    "cost",
-    "solve_time_us",
-    "est_x",
-    "est_y",
-    "est_z",
-    "est_vx",
-    "est_vy",
-    "est_vz",
-    "est_sigma_pos",
-    "feasible",
-    "out_of_domain",
-    "region",
-    "sequence",
-    "mocap_age_s",
-    "x_surface",
-    "force_est",
-    "rejected_frames",
-    "tactile_age_s",
-    # what explains a docking: the pads as the controller last read them (N), whether it saw contact,
-    # the force it was asked for (N, NaN: none), the touch-down phase, and each subsystem's plan
-    "tactile_front",
-    "tactile_back",
-    "contact",
-    "force_ref",
-    "touchdown",
-    "cost_lon",
-    "cost_lat",
-    "cost_alt",
-    "feasible_lon",
-    "feasible_lat",
-    "feasible_alt",
-)
 _IGNORE_RATES = (
     mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
     | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -221,8 +178,8 @@ def decode_attitude_target(msg: Any) -> AttitudeSetpoint | None:
 def internals(t_us: int, values: dict[str, float]) -> Any:
     """DEBUG_FLOAT_ARRAY "CTRL" with ``values`` laid out as INTERNAL_FIELDS."""
     data = [float(values.get(k, math.nan)) for k in INTERNAL_FIELDS]
-    data += [0.0] * (58 - len(data))
-    return mavlink2.MAVLink_debug_float_array_message(t_us, b"CTRL", 0, data)
+    data += [0.0] * (contract.DEBUG_FLOAT_ARRAY_LEN - len(data))
+    return mavlink2.MAVLink_debug_float_array_message(t_us, contract.INTERNALS_NAME.encode(), 0, data)
 
 
 def decode_internals(msg: Any) -> dict[str, float]:
