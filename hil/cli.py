@@ -27,6 +27,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inject": ("hil.inject", "inject a failure into a running harness (MAVSDK Failure plugin)"),
     "identify": ("hil.identify", "grey-box identification of the attitude model (1) from a recording"),
     "bench": ("hil.commands.bench", "benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)"),
+    "check-controller": (
+        "hil.commands.check_controller",
+        "conformance run of a controller command against the contract (exit 0 = conforms)",
+    ),
+    "contract": (
+        "hil.commands.contract",
+        "the controller contract: --json-schema (config) or --markdown (page)",
+    ),
 }
 
 
