@@ -11,11 +11,29 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 
 from hil.links import contract
 
 log = logging.getLogger("hil-controller")
+
+
+def exit_with_parent() -> None:
+    """Ask Linux for SIGTERM when the harness (the parent) dies, even by SIGKILL: nothing lingers.
+
+    Called first thing, so it covers the law's import and construction too (they can take seconds);
+    the serve loop also watches the parent pid, which covers other systems and the race with fork.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return build_main(rest[1:])
     args = build_parser().parse_args(rest)
+    exit_with_parent()
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr
     )

@@ -30,7 +30,9 @@ while time.monotonic() - start < 60:
     if mode == "exit_2s" and time.monotonic() - start > 2.0:
         sys.exit(0)
     if time.monotonic() - last_hb > 0.5:
-        mav.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        mav.mav.heartbeat_send(
+            mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4
+        )
         last_hb = time.monotonic()
     msg = mav.recv_match(type="SYSTEM_TIME", blocking=True, timeout=0.1)
     if msg is None or mode == "never_answer":
