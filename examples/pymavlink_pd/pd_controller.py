@@ -62,8 +62,12 @@ class PD:
             return  # reject, carry on
         if self.pos is not None and t_us > self.t_pos:
             dt = (t_us - self.t_pos) * 1e-6
-            raw = [(a - b) / dt for a, b in zip(p, self.pos)]
-            self.vel = [0.7 * v + 0.3 * r for v, r in zip(self.vel or raw, raw)] if dt < 0.5 else [0.0] * 3
+            raw = [(a - b) / dt for a, b in zip(p, self.pos, strict=True)]
+            self.vel = (
+                [0.7 * v + 0.3 * r for v, r in zip(self.vel or raw, raw, strict=True)]
+                if dt < 0.5
+                else [0.0] * 3
+            )
         self.pos, self.t_pos = list(p), t_us
 
     def step(self):
