@@ -11,6 +11,7 @@ import json
 import math
 import os
 import signal
+import socket
 import sys
 import time
 
@@ -95,49 +96,77 @@ class PD:
         return roll, pitch, ryaw, thrust
 
 
+def frames(data):
+    """The frames of one datagram, parsed on their own: a frame never spans datagrams, and mavutil's
+    connections parse UDP as a stream (a truncated frame would swallow the start of the next datagram)."""
+    rx = mavutil.mavlink.MAVLink(None)
+    rx.robust_parsing = True  # bad CRC, garbage: BAD_DATA instead of an exception
+    return [m for m in rx.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+
+
 def main():
     host, port = os.environ["HIL_MAVLINK_URL"].split(":")[1:]
-    cfg = json.load(open(os.environ["HIL_CONFIG"]))  # noqa: SIM115
+    plant = (host, int(port))
+    with open(os.environ["HIL_CONFIG"]) as f:
+        cfg = json.load(f)
     surface = cfg.get("surface")
     law = PD(surface["x_ned"] if surface else None, cfg.get("contact_offset_m", 0.312))
-    # udpout: we bind a free port and send to the plant's (pymavlink's udp: would bind the plant's port)
-    mav = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=1, source_component=191)
+    # our own socket on a free port, sending to the plant's (pymavlink's "udp:" URL would bind the plant's)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.1)
+    tx = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+
+    def send(msg):
+        sock.sendto(msg.pack(tx), plant)
+
+    def heartbeat():
+        send(
+            tx.heartbeat_encode(
+                mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4
+            )
+        )
+
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     parent, connected, last_hb, last_rx = os.getppid(), False, 0.0, time.monotonic()
     while os.getppid() == parent and time.monotonic() - last_rx < 30:  # exits when the harness is gone
         if not connected and time.monotonic() - last_hb > 0.5:
-            mav.mav.heartbeat_send(
-                mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4
-            )
+            heartbeat()
             last_hb = time.monotonic()
-        msg = mav.recv_match(blocking=True, timeout=0.1)
-        if msg is None or msg.get_type() == "BAD_DATA":
+        try:
+            data = sock.recv(65535)
+        except TimeoutError:
             continue
-        connected, last_rx, kind = True, time.monotonic(), msg.get_type()
-        if kind == "ATT_POS_MOCAP":
-            law.on_mocap(msg.time_usec, (msg.x, msg.y, msg.z))
-        elif kind == "ATTITUDE_QUATERNION" and all(map(math.isfinite, (msg.q1, msg.q2, msg.q3, msg.q4))):
-            law.yaw = yaw_of((msg.q1, msg.q2, msg.q3, msg.q4))
-        elif kind == "NAMED_VALUE_FLOAT" and msg.name == "TAC_FRONT" and math.isfinite(msg.value):
-            law.touch = msg.value
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.yaw)
-            if all(math.isfinite(v) for v in vals):
-                force = msg.afx if msg.type_mask & FORCE_SET and math.isfinite(msg.afx) else None
-                law.ref = ([msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz], msg.yaw, force)
-        elif kind == "SYSTEM_TIME":  # a tick: answer it now, with its own stamp
-            roll, pitch, yaw, thrust = law.step()
-            if msg.time_boot_ms % 1000 == 0:
-                mav.mav.heartbeat_send(
-                    mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                    mavutil.mavlink.MAV_AUTOPILOT_INVALID,
-                    0,
-                    0,
-                    4,
-                )
-            q = euler_to_quat(roll, pitch, yaw)
-            t = clip(thrust / THRUST_FULL_SCALE_N, 0.0, 1.0)
-            mav.mav.set_attitude_target_send(msg.time_boot_ms, 1, 1, IGNORE_RATES, q, 0.0, 0.0, 0.0, t)
+        for msg in frames(data):
+            connected, last_rx = True, time.monotonic()
+            handle(law, msg, send, heartbeat)
+
+
+def handle(law, msg, send, heartbeat):
+    """One received frame: sensors and the reference update the law; SYSTEM_TIME is answered now."""
+    kind = msg.get_type()
+    if kind == "ATT_POS_MOCAP":
+        law.on_mocap(msg.time_usec, (msg.x, msg.y, msg.z))
+    elif kind == "ATTITUDE_QUATERNION" and all(map(math.isfinite, (msg.q1, msg.q2, msg.q3, msg.q4))):
+        law.yaw = yaw_of((msg.q1, msg.q2, msg.q3, msg.q4))
+    elif kind == "NAMED_VALUE_FLOAT" and msg.name == "TAC_FRONT" and math.isfinite(msg.value):
+        law.touch = msg.value
+    elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.yaw)
+        if all(math.isfinite(v) for v in vals):
+            force = msg.afx if msg.type_mask & FORCE_SET and math.isfinite(msg.afx) else None
+            law.ref = ([msg.x, msg.y, msg.z], [msg.vx, msg.vy, msg.vz], msg.yaw, force)
+    elif kind == "SYSTEM_TIME":  # a tick: answer it now, with its own stamp
+        roll, pitch, yaw, thrust = law.step()
+        if msg.time_boot_ms % 1000 == 0:
+            heartbeat()
+        q = euler_to_quat(roll, pitch, yaw)
+        t = clip(thrust / THRUST_FULL_SCALE_N, 0.0, 1.0)
+        send(
+            mavutil.mavlink.MAVLink_set_attitude_target_message(
+                msg.time_boot_ms, 1, 1, IGNORE_RATES, q, 0, 0, 0, t
+            )
+        )
 
 
 if __name__ == "__main__":
