@@ -317,7 +317,9 @@ class ControllerConfig(_Model):
     surface, obstacles or CAN."""
 
     surface: Surface | None = Field(
-        None, description="the inspected surface, or null when the world has none (hover has a default wall)"
+        None,
+        description="the inspected surface, or null when the world has none; every world has a wall at world "
+        "x = 2.0 m unless world.wall is null, so hover's config has surface.x_ned = 2.0",
     )
     contact_offset_m: float = Field(
         0.312,
@@ -443,7 +445,11 @@ def markdown(rules: list[tuple[str, bool, str]] | None = None) -> str:
         "  answers came with another stamp, the verdict names it: `answered tick 1000 with time_boot_ms 1007`.",
         "- `--clock realtime`: the plant runs at wall-clock pace and applies the latest setpoint; an answer",
         "  later than the next tick is a deadline miss (`deadline_misses` check).",
-        "- Several frames may share a datagram; parse every frame of each datagram.",
+        "- Several frames may share a datagram; parse every frame of each datagram. A frame never spans two",
+        "  datagrams: parse each datagram on its own. pymavlink's `mavutil` connections and C's",
+        "  `mavlink_parse_char` treat UDP as a stream, so a truncated frame swallows the start of the next",
+        "  datagram (reset the parser per datagram: `mavlink_reset_channel_status`, or a fresh",
+        "  `MAVLink(None).parse_buffer(data)`); `hil check-controller`'s garbage rule catches this.",
         "",
         "## What is clipped, what is rejected",
         "",
