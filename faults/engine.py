@@ -34,9 +34,9 @@ from faults.sensor import SENSOR_FAULTS, SensorFault
 from faults.triggers import EndState, StepContext, TriggerState
 from faults.units import map_failure, name_of
 from faults.world import WORLD_FAULTS
-from hil import topics
 from hil.links import protocol
 from hil.links.frames import world_to_ned
+from hil.record import topics
 
 if TYPE_CHECKING:
     from hil.links.udp import Received

@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from faults.can import CanFaults
-from hil import topics
 from hil.checks import CheckResult
 from hil.links import protocol
 from hil.links.can import (
@@ -37,6 +36,7 @@ from hil.links.can import (
 )
 from hil.links.can_route import NoStaleContactClaim
 from hil.links.frames import quat_to_euler
+from hil.record import topics
 from hil.scenario import ScenarioError
 
 if TYPE_CHECKING:

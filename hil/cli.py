@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hil.recording import RecordingError, recover
+from hil.record import RecordingError, recover
 from hil.runner import RunResult, StartInfo, check_table, run
 from hil.scenario import Scenario, ScenarioError, load_scenario
 from hil.suite import SuiteEntry, run_parallel, write_junit, write_results

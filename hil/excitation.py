@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from hil import topics
+from hil.record import topics
 
 if TYPE_CHECKING:
     from hil.runner import Runner

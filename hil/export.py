@@ -25,9 +25,8 @@ from typing import Any
 import can
 from rich.console import Console
 
-from hil import topics
-from hil.recording import RecordingError
-from hil.rundata import CAN_RAW, Run, load
+from hil.record import RecordingError, topics
+from hil.record.reader import Run, load
 from hil.scene import LAYOUT_ATTACHMENT
 
 EXIT_OK, EXIT_INPUT = 0, 2
@@ -81,7 +80,7 @@ def can_messages(run: Run) -> list[can.Message]:
     """``/bus/can/raw`` as python-can messages (timestamps in s: t0 + sim time)."""
     t0_s = run.t0_wall_ns / 1e9
     out = []
-    for t_us, d in run.rows(CAN_RAW):
+    for t_us, d in run.rows(topics.CAN_RAW):
         arb = d.get("id", d.get("arbitration_id"))
         if arb is None:
             continue
@@ -111,14 +110,14 @@ def write_can(run: Run, path: Path) -> int:
     suffix = path.suffix.lower()
     if suffix not in (".asc", ".blf"):
         raise RecordingError(f"{path}: --can expects a .asc or .blf file name")
-    if CAN_RAW not in run.topics:
+    if topics.CAN_RAW not in run.topics:
         raise NoCanError(
-            f"{run.path}: no CAN in this recording (no {CAN_RAW} topic; the run used no CAN link)"
+            f"{run.path}: no CAN in this recording (no {topics.CAN_RAW} topic; the run used no CAN link)"
         )
     msgs = can_messages(run)
     if not msgs:
         raise NoCanError(
-            f"{run.path}: no CAN in this recording ({CAN_RAW} holds no frames; the run used no CAN link)"
+            f"{run.path}: no CAN in this recording ({topics.CAN_RAW} holds no frames; the run used no CAN link)"
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     writer: can.io.generic.MessageWriter = can.ASCWriter(path) if suffix == ".asc" else can.BLFWriter(path)

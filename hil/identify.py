@@ -40,10 +40,9 @@ from rich.console import Console
 from rich.table import Table
 from scipy import optimize, signal
 
-from hil import topics
 from hil.excitation import AXES
 from hil.links.frames import quat_to_euler
-from hil.recording import RecordingError, read_json, summary
+from hil.record import RecordingError, read_json, summary, topics
 
 EXIT_OK, EXIT_INPUT = 0, 2
 MIN_COHERENCE = 0.5  # mean e -> y coherence in band below which an axis is refused (a fit to noise)
@@ -141,7 +140,7 @@ def load_signals(path: Path, source: str = "attitude") -> list[AxisSignals]:
     """Every excitation window of the recording at ``path`` as aligned signals (see module doc).
 
     Raises IdentifyError when the recording has no excitation or no attitude measurement, and
-    RecordingError (from hil.recording) when it is missing or not an MCAP file.
+    RecordingError (from hil.record) when it is missing or not an MCAP file.
     """
     path = Path(path)
     counts = _topics(path)

@@ -24,9 +24,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from hil import topics
 from hil.links.frames import ned_to_world
-from hil.rundata import Run, trajectory_distance
+from hil.record import topics
+from hil.record.reader import Run, trajectory_distance
 from hil.scene import FORCE_BOUND_N, PITCH_BOUND_RAD
 
 DPI = 100

@@ -17,9 +17,9 @@ from typing import Any
 from rich.console import Console
 
 from hil import plots
-from hil.recording import RecordingError
+from hil.record import RecordingError
+from hil.record.reader import load
 from hil.review import review_data
-from hil.rundata import load
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}

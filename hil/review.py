@@ -26,8 +26,9 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from rich.console import Console
 from rich.table import Table
 
-from hil import plots, topics
-from hil.rundata import FAULT_STATE, Run, load, trajectory_distance
+from hil import plots
+from hil.record import topics
+from hil.record.reader import Run, load, trajectory_distance
 
 DEFAULT_TOL_M = 0.02
 _LEVELS = {
@@ -120,7 +121,7 @@ def review_data(run: Run) -> dict[str, Any]:
         ],
         "topics": topics_rows,
         "faults": {
-            "recorded": FAULT_STATE in run.topics,
+            "recorded": topics.FAULT_STATE in run.topics,
             "events": [{"t_s": t, "fault": n, "active": a, "detail": d} for t, n, a, d in run.fault_events()],
             "windows": [
                 {"fault": w.name, "start_s": w.start_s, "end_s": w.end_s, "detail": w.detail}
@@ -239,11 +240,11 @@ def render(console: Console, data: dict[str, Any]) -> None:
     console.print(tt)
     f = data["faults"]
     if not f["recorded"]:
-        console.print(f"faults: no {FAULT_STATE} topic in this recording (no fault injected)")
+        console.print(f"faults: no {topics.FAULT_STATE} topic in this recording (no fault injected)")
     elif not f["events"]:
-        console.print(f"faults: none ({FAULT_STATE} present, no events)")
+        console.print(f"faults: none ({topics.FAULT_STATE} present, no events)")
     elif not f["windows"]:
-        console.print(f"faults: {FAULT_STATE} has {len(f['events'])} events but no fault was active")
+        console.print(f"faults: {topics.FAULT_STATE} has {len(f['events'])} events but no fault was active")
     else:
         ft = Table(title="fault timeline (sim s)")
         for col in ("fault", "start", "end", "detail"):

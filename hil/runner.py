@@ -35,7 +35,6 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from controllers.model import VehicleModel
 from faults.engine import FaultEngine
-from hil import topics
 from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
@@ -57,7 +56,8 @@ from hil.plant import (
     World,
     model_xml,
 )
-from hil.record import Recorder
+from hil.record import topics
+from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us

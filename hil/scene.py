@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from hil import topics
 from hil.mission import Mission
-from hil.record import Recorder
+from hil.record import topics
+from hil.record.writer import Recorder
 from hil.scenario import Scenario
 
 SCENE_STATIC = "/scene/static"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hil.recording import read_json
+from hil.record import read_json
 from tests.conftest import hil, write_scenario
 
 

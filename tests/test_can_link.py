@@ -30,7 +30,7 @@ from hil.links.can import (
     multicast_interface,
     open_bus,
 )
-from hil.recording import read_json, read_proto
+from hil.record import read_json, read_proto
 from hil.runner import Runner, StartInfo
 from hil.scenario import ScenarioError, load_scenario, parse_scenario
 from tests.conftest import SCENARIOS, hil, sigint_default, write_scenario

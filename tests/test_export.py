@@ -18,10 +18,7 @@ import pytest
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from pymavlink import mavutil
 
-from hil import topics
-from hil.record import Recorder
-from hil.recording import read_json, read_proto
-from hil.rundata import CAN_RAW
+from hil.record import Recorder, read_json, read_proto, topics
 from hil.scene import SCENE_PATH, SCENE_STATIC
 from tests._hilruns import Recordings, get, hil
 
@@ -73,7 +70,7 @@ def test_tlog_decodes_with_mavlogdump(recs: Recordings, tmp_path: Path) -> None:
 
 
 def _t0(path: Path) -> int:
-    from hil.recording import summary
+    from hil.record import summary
 
     return int(summary(path).metadata["hil.recording"]["t0_wall_ns"])
 
@@ -84,7 +81,7 @@ def _synthetic(tmp_path: Path) -> Path:
 
     t0 = 1_700_000_000_000_000_000
     rec = Recorder(tmp_path / "can.mcap", t0)
-    rec.register_json(CAN_RAW, "hil.CanRaw", {"type": "object"})
+    rec.register_json(topics.CAN_RAW, "hil.CanRaw", {"type": "object"})
     name, schema = topics.JSON_TOPICS[topics.MAVLINK_RAW]
     rec.register_json(topics.MAVLINK_RAW, name, schema)
     mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -113,7 +110,7 @@ def _synthetic(tmp_path: Path) -> Path:
     )
     for i in range(50):
         rec.write_json(
-            CAN_RAW,
+            topics.CAN_RAW,
             i * 10_000,
             {
                 "id": 0x120 + (i % 2),
@@ -136,7 +133,7 @@ def test_can_export_reads_back_with_python_can(tmp_path: Path, suffix: str) -> N
     assert "can: 50 frames" in res.stdout
     msgs = list(can.LogReader(str(out)))
     assert len(msgs) == 50
-    rows = read_json(src, CAN_RAW)
+    rows = read_json(src, topics.CAN_RAW)
     for m, (_, d) in zip(msgs, rows, strict=True):
         assert m.arbitration_id == d["id"] and m.dlc == 8 and not m.is_extended_id
         assert bytes(m.data) == base64.b64decode(d["data"])
@@ -161,7 +158,7 @@ def test_can_export_without_can_says_so(recs: Recordings, tmp_path: Path) -> Non
     out = tmp_path / "none.asc"
     res = hil("export", str(recs.hover), "--can", str(out))
     assert res.returncode == 2
-    assert "no CAN in this recording" in res.stderr and CAN_RAW in res.stderr
+    assert "no CAN in this recording" in res.stderr and topics.CAN_RAW in res.stderr
     assert not out.exists()
 
 
@@ -221,7 +218,7 @@ def test_scene_and_layout_for_foxglove(recs: Recordings, tmp_path: Path) -> None
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])  # type: ignore[index]
 
     assert set(leaves(layout["layout"])) == set(layout["configById"])
-    from hil.recording import summary
+    from hil.record import summary
 
     chans = set(summary(recs.dock).channels)
     assert {v.split(".")[0] for v in plotted} <= chans

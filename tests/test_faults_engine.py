@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 
-from hil.recording import read_json, read_proto
+from hil.record import read_json, read_proto
 from tests._faultruns import fault_events, run_faults, summary_of
 
 pytestmark = pytest.mark.timeout(120)

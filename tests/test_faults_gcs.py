@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from hil.recording import read_json
+from hil.record import read_json
 from tests._faultruns import fault_events, mavlink_times
 from tests.conftest import REPO, write_scenario
 

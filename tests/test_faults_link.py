@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.recording import read_json
+from hil.record import read_json
 from tests._faultruns import mavlink_times, run_faults, summary_of
 
 pytestmark = pytest.mark.timeout(120)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.recording import read_json, summary
+from hil.record import read_json, summary
 from tests._faultruns import run_faults, summary_of
 
 pytestmark = pytest.mark.timeout(90)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.recording import read_json
+from hil.record import read_json
 from tests._faultruns import fault_events, mavlink_times
 from tests.conftest import SCENARIOS, hil
 

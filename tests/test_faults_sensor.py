@@ -14,7 +14,7 @@ from faults.sensor import SensorFault
 from faults.spec import AtTime, FaultSpec
 from hil.links.frames import quat_to_euler
 from hil.plant import Plant, VehicleParams, World
-from hil.recording import read_json
+from hil.record import read_json
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite
 from tests._faultruns import mavlink_times, run_faults, summary_of
 

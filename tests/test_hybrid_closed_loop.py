@@ -15,7 +15,7 @@ from controllers.base import ControlInput, Reference
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.controller import TOUCHDOWN_STEPS, HybridOnline
 from controllers.hybrid.pwa import pwa_system
-from hil.recording import read_json
+from hil.record import read_json
 from hil.runner import RunResult, run
 from hil.scenario import load_scenario
 

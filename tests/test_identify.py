@@ -33,7 +33,7 @@ from hil.identify import (
     write_params,
 )
 from hil.plant import AttitudeLoop
-from hil.recording import read_json, summary
+from hil.record import read_json, summary
 from hil.runner import Runner
 from hil.scenario import ScenarioError, parse_scenario
 from tests.conftest import REPO, SCENARIOS, hil

@@ -1,4 +1,4 @@
-"""Tests of the MCAP recorder (hil.record) and the read/recover side (hil.recording)."""
+"""Tests of the MCAP recorder (hil.record.writer) and the read/recover side (hil.record.reader, hil.record.repair)."""
 
 from __future__ import annotations
 
@@ -627,7 +627,7 @@ def test_writer_death_fails_writers_fast_and_close_raises(tmp_path: Path) -> Non
 
 @pytest.mark.timeout(30)
 def test_bad_record_in_the_writer_is_reported_at_close_file_finished(tmp_path: Path) -> None:
-    from hil.record_writer import HEADER, MSG
+    from hil.record.writer_process import HEADER, MSG
 
     rec = Recorder(tmp_path / "b.mcap", T0)
     rec.register_json("/a", "hil.A", {"type": "object"})

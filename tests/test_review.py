@@ -20,7 +20,7 @@ from mcap.records import DataEnd, Footer
 from mcap.stream_reader import StreamReader
 
 from hil import cli, plots
-from hil.recording import recover, summary
+from hil.record import recover, summary
 from tests._hilruns import Recordings, get, get_fault_run, hil
 
 TS_DIR = Path(__file__).parent / "ts"
@@ -358,7 +358,7 @@ def test_review_fault_timeline_and_blackout_figure(
     est = {c["name"]: c for c in data["checks"]}.get("estimator_error")
     if est is not None:
         from hil import plots as p
-        from hil.rundata import load
+        from hil.record.reader import load
 
         run = load(path)
         internal, tr = run.internal(), run.truth()

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hil.recording import read_json, read_proto, recover, summary
+from hil.record import read_json, read_proto, recover, summary
 from hil.runner import Runner, StartInfo
 from hil.scenario import load_scenario
 from tests.conftest import REPO, SCENARIOS, hil, write_scenario

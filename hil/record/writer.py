@@ -3,10 +3,10 @@
 The simulated loop calls :class:`Recorder` from its main thread. A call checks its arguments,
 serialises the message right away (orjson for JSON, ``SerializeToString`` for protobuf: ~1 us)
 and appends one compact binary record (kind, channel id, sim time, payload; see
-:mod:`hil.record_writer`) to an in-memory queue. A sender thread ships the queue to the writer
+:mod:`hil.record.writer_process`) to an in-memory queue. A sender thread ships the queue to the writer
 process over a pipe in batches (when ~64 KiB or ~500 records are pending, at least every 50 ms, and
 on close): no per-message syscall, pickling or lock. The writer process (``python -m
-hil.record_writer``, a fresh interpreter) owns the mcap Writer, so chunk building, zstd and I/O
+hil.record.writer_process``, a fresh interpreter) owns the mcap Writer, so chunk building, zstd and I/O
 run on another core and do not compete with the loop for the GIL. The caller never reads the wall
 clock: a message's ``log_time = publish_time = t0_wall_ns + sim_time_us * 1000`` (DESIGN §2).
 
@@ -22,11 +22,9 @@ finishes the open chunk and flushes the file about once per ``flush_period_s`` o
   everything handed over to it; only the records still queued in the harness (< ~50 ms) are lost.
 - The writer ignores SIGINT/SIGTERM (Ctrl-C signals the whole process group; the harness ends it by
   closing the pipe). If it is SIGKILLed too (process-group kill), the ``.partial`` loses at most
-  ~``flush_period_s`` plus what was in flight, and :func:`hil.recording.recover` rebuilds an
+  ~``flush_period_s`` plus what was in flight, and :func:`hil.record.repair.recover` rebuilds an
   indexed file from what is left.
 
-Reading helpers (``read_json``, ``summary``, ``recover``) live in :mod:`hil.recording` and are
-re-exported here.
 """
 
 from __future__ import annotations
@@ -58,22 +56,11 @@ from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import Message
 
-from hil import record_writer as _wire
-from hil.recording import (
-    RECORDING_METADATA,
-    RecordingError,
-    RecordingSummary,
-    RecoverReport,
-    read_json,
-    read_proto,
-    recover,
-    summary,
-)
+from hil.record import RecordingError
+from hil.record import writer_process as _wire
 
 log = logging.getLogger(__name__)
 
-PROFILE = _wire.PROFILE
-assert RECORDING_METADATA == _wire.RECORDING_METADATA
 _PACK = _wire.HEADER.pack
 _MSG, _CHANNEL, _METADATA, _ATTACHMENT = _wire.MSG, _wire.CHANNEL, _wire.METADATA, _wire.ATTACHMENT
 _BATCH_COST = 64 * 1024  # kick the sender when queued bytes + 128 per record reach this (~500 records)
@@ -81,24 +68,16 @@ _RECORD_COST = 128
 _SEND_PERIOD_S = 0.05  # the sender ships whatever is queued at least this often
 _MAX_WRITE = 1 << 20  # bytes per os.write
 _START_TIMEOUT_S = 30.0
-_PKG_ROOT = str(Path(__file__).resolve().parents[1])
+_PKG_ROOT = str(Path(__file__).resolve().parents[2])
 _STOP = b""  # queue sentinel (a real record is never empty); compared by identity
 _F_SETPIPE_SZ = 1031  # Linux fcntl
 _dumps = orjson.dumps
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
-def bytes_schema(description: str = "") -> dict[str, str]:
-    """JSON Schema of a bytes field as :func:`json_default` encodes it (Foxglove decodes base64)."""
-    s = {"type": "string", "contentEncoding": "base64"}
-    if description:
-        s["description"] = description
-    return s
-
-
 def json_default(obj: Any) -> Any:
     """``json.dumps`` hook for what the harness puts in payloads: numpy scalars and arrays become
-    numbers and lists, ``bytes`` become base64 strings (pair with :func:`bytes_schema`)."""
+    numbers and lists, ``bytes`` become base64 strings (pair with :func:`hil.record.topics.bytes_schema`)."""
     if isinstance(obj, bytes | bytearray | memoryview):
         return base64.b64encode(obj).decode("ascii")
     if isinstance(obj, np.ndarray):
@@ -223,7 +202,7 @@ class Recorder:
         argv = [
             sys.executable,
             "-m",
-            "hil.record_writer",
+            "hil.record.writer_process",
             str(self.partial_path),
             str(self.path),
             str(self.t0_wall_ns),
@@ -624,19 +603,4 @@ class Recorder:
             log.exception("recorder close failed while handling %r", exc)
 
 
-__all__ = [
-    "PROFILE",
-    "Recorder",
-    "RecorderStats",
-    "RecordingError",
-    "RecordingSummary",
-    "RecoverReport",
-    "bytes_schema",
-    "encode_json",
-    "file_descriptor_set",
-    "json_default",
-    "read_json",
-    "read_proto",
-    "recover",
-    "summary",
-]
+__all__ = ["Recorder", "RecorderStats", "encode_json", "file_descriptor_set", "json_default"]

@@ -7,7 +7,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from hil.record import bytes_schema
+
+def bytes_schema(description: str = "") -> dict[str, str]:
+    """JSON Schema of a bytes field as :func:`hil.record.writer.json_default` encodes it (Foxglove
+    decodes base64)."""
+    s = {"type": "string", "contentEncoding": "base64"}
+    if description:
+        s["description"] = description
+    return s
 
 
 def _obj(props: dict[str, Any], title: str) -> dict[str, Any]:

@@ -1,7 +1,7 @@
-"""The recorder's writer process: owns the mcap Writer of one recording (see :mod:`hil.record`).
+"""The recorder's writer process: owns the mcap Writer of one recording (see :mod:`hil.record.writer`).
 
-Started by :class:`hil.record.Recorder` as ``python -m hil.record_writer PARTIAL FINAL T0_NS
-FLUSH_PERIOD_S`` (a fresh interpreter, not a fork). It reads length-prefixed records from stdin,
+Started by :class:`hil.record.writer.Recorder` as ``python -m hil.record.writer_process PARTIAL FINAL
+T0_NS FLUSH_PERIOD_S`` (a fresh interpreter, not a fork). It reads length-prefixed records from stdin,
 writes them to ``PARTIAL`` as zstd chunks, flushes right after the first message and then about
 once per ``FLUSH_PERIOD_S`` of wall time, and on EOF finishes the file (summary, indexes, fsync)
 and renames it to ``FINAL``.
@@ -9,7 +9,7 @@ and renames it to ``FINAL``.
 EOF is the only way to stop it: SIGINT and SIGTERM are ignored, so a Ctrl-C in a terminal (which
 signals the whole process group) cannot truncate the file, and a SIGKILLed harness still leaves a
 finished recording (everything the harness had handed over). Only a SIGKILL of this process leaves
-a ``.partial``, which :func:`hil.recording.recover` repairs.
+a ``.partial``, which :func:`hil.record.repair.recover` repairs.
 
 Wire format (stdin), little endian, one record after another::
 
@@ -41,10 +41,10 @@ from typing import Any
 import orjson
 from mcap.writer import CompressionType, Writer
 
+from hil.record import PROFILE, RECORDING_METADATA
+
 HEADER = struct.Struct("<BIQI")
 MSG, CHANNEL, METADATA, ATTACHMENT = 0, 1, 2, 3
-PROFILE = "aerial-hil"
-RECORDING_METADATA = "hil.recording"  # = hil.recording.RECORDING_METADATA (not imported: start-up time)
 CHUNK_SIZE = 4 * 1024 * 1024  # large: chunks are cut by the flush timer, size only caps memory
 READ_SIZE = 1 << 20
 
@@ -258,10 +258,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 4:
-        sys.stderr.write("usage: python -m hil.record_writer PARTIAL FINAL T0_WALL_NS FLUSH_PERIOD_S\n")
+        sys.stderr.write(
+            "usage: python -m hil.record.writer_process PARTIAL FINAL T0_WALL_NS FLUSH_PERIOD_S\n"
+        )
         return 2
     partial, final, t0, period = args
     return run(partial, final, int(t0), float(period))
+
+
+__all__ = ["ATTACHMENT", "CHANNEL", "HEADER", "METADATA", "MSG", "main", "run"]
 
 
 if __name__ == "__main__":

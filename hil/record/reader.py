@@ -1,12 +1,15 @@
-"""One recording loaded for review: every topic's messages with sim times, metadata, attachments.
+"""The one reader of the harness's recordings: review, export, identify, the checks and the tests use it.
 
-:func:`load` reads a finished recording through its index (CRCs checked). A ``.partial`` left by a
-crash (or any file without a usable footer) is first rebuilt with :func:`hil.recording.recover` into
-a temporary file, so the review sees exactly what ``hil recover`` would keep, and the stop reason
-is reported. Payloads stay as bytes until a topic is asked for (JSON decoded once, then cached).
+- :func:`summary` describes a recording, finished or not, without reading its messages;
+- :func:`load` reads every topic (or the ones asked for) into a :class:`Run`, whose methods give the
+  typed views of the harness's topics (truth, reference, internals, modes, faults, checks, verdict);
+- :func:`read_json` / :func:`read_proto` return one topic's messages with their sim time.
 
-Topic-specific views (truth, reference, internals, modes, faults, checks, verdict) are methods of
-:class:`Run`; unknown topics are still listed with their counts and rates.
+A finished recording is read through its summary and chunk indexes (``make_reader``, CRCs checked). A
+``.partial`` left by a crash (or any file without a usable footer) is first rebuilt with
+:func:`hil.record.repair.recover` into a temporary file, so a reader sees exactly what ``hil recover``
+keeps, and the stop reason is reported. Payloads stay as bytes until a topic is asked for (JSON
+decoded once, then cached). Unknown topics are still listed with their counts and rates.
 """
 
 from __future__ import annotations
@@ -14,21 +17,53 @@ from __future__ import annotations
 import json
 import math
 import tempfile
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
+from google.protobuf.message import Message as ProtoMessage
 from mcap.reader import make_reader
+from mcap.records import Attachment as McapAttachment
+from mcap.records import Channel, Message, Metadata, Schema
 
-from hil import topics
-from hil.recording import RECORDING_METADATA, RecordingError, recover, summary
+from hil.record import RECORDING_METADATA, RecordingError, topics
+from hil.record.repair import TORN, TolerantScan, check_file, recover
 from hil.scenario import Scenario, ScenarioError, parse_scenario
 
-FAULT_STATE = "/fault/state"
-CAN_RAW = "/bus/can/raw"
-INK = "/sim/ink"
+_P = TypeVar("_P", bound=ProtoMessage)
+
+
+@dataclass(frozen=True)
+class ChannelSummary:
+    """One channel of a recording: topic, schema and message count."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+    message_count: int
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What a recording holds. ``finished``: footer and closing magic present; ``indexed``: the
+    summary section has chunk indexes and statistics (readable by seeking, as Foxglove does)."""
+
+    path: Path
+    finished: bool
+    indexed: bool
+    channels: dict[str, ChannelSummary]
+    metadata: dict[str, dict[str, str]]
+    attachments: list[str]
+    message_count: int
+    start_log_time_ns: int | None
+    end_log_time_ns: int | None
+    profile: str = ""
+    truncated: bool = False
+
 
 _NEUTRAL_WORDS = {"summary", "status", "report"}
 _ACTIVE_WORDS = {"start", "started", "begin", "active", "on", "injected", "true", "1"}
@@ -180,7 +215,7 @@ class Run:
     def ink(self) -> np.ndarray:
         """Ink points (N,3, world) from /sim/ink when present; accepts ``pos``, ``points`` or ``y``/``z``."""
         pts: list[list[float]] = []
-        for _, d in self.rows(INK):
+        for _, d in self.rows(topics.INK):
             if isinstance(d.get("points"), list):
                 pts.extend(_pad(p, 3) for p in d["points"] if isinstance(p, list))
             elif isinstance(d.get("pos"), list):
@@ -193,7 +228,7 @@ class Run:
         """/fault/state messages as (t s, fault name, active, detail), read generically; ``active`` is
         None for a neutral event (``event: summary``: counters at the end of the run)."""
         out = []
-        for t, d in self.rows(FAULT_STATE):
+        for t, d in self.rows(topics.FAULT_STATE):
             name = next((str(d[k]) for k in _NAME_KEYS if d.get(k) not in (None, "")), "")
             if not name:
                 name = (
@@ -286,7 +321,108 @@ def _detail(d: dict[str, Any]) -> str:
     return ", ".join(parts)[:160]
 
 
-def _read_indexed(path: Path) -> tuple[dict[str, Topic], dict[str, dict[str, str]], dict[str, Attachment]]:
+def _finished_reader_summary(path: Path) -> Any | None:
+    """The mcap Summary of a finished file, or None when the file has no usable footer/summary."""
+    with open(path, "rb") as f:
+        try:
+            return make_reader(f).get_summary()
+        except TORN:
+            return None
+
+
+def _t0_from_metadata(path: Path, metadata: dict[str, dict[str, str]]) -> int:
+    for name in (RECORDING_METADATA, "run"):
+        value = metadata.get(name, {}).get("t0_wall_ns")
+        if value is not None:
+            try:
+                return int(value)
+            except ValueError:
+                raise RecordingError(f"{path}: metadata {name!r} has a bad t0_wall_ns {value!r}") from None
+    raise RecordingError(f"{path}: no t0_wall_ns in metadata {RECORDING_METADATA!r} or 'run'")
+
+
+def summary(path: Path) -> RecordingSummary:
+    """Describe a recording: channels with schema names and counts, metadata, attachment names,
+    and whether it is finished and indexed. A ``.partial`` is scanned up to its torn tail."""
+    path = Path(path)
+    check_file(path)
+    summ = _finished_reader_summary(path)
+    if summ is not None:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            header = reader.get_header()
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        stats = summ.statistics
+        counts: dict[int, int] = dict(stats.channel_message_counts) if stats else {}
+        channels = {
+            c.topic: _channel_summary(c, summ.schemas.get(c.schema_id), counts.get(c.id, 0))
+            for c in summ.channels.values()
+        }
+        total = stats.message_count if stats else sum(counts.values())
+        return RecordingSummary(
+            path=path,
+            finished=True,
+            indexed=bool(summ.chunk_indexes) and stats is not None,
+            channels=channels,
+            metadata=metadata,
+            attachments=[a.name for a in summ.attachment_indexes],
+            message_count=total,
+            start_log_time_ns=stats.message_start_time if stats and total else None,
+            end_log_time_ns=stats.message_end_time if stats and total else None,
+            profile=header.profile,
+        )
+    scan = TolerantScan(path)
+    schemas: dict[int, Schema] = {}
+    chans: dict[int, Channel] = {}
+    n_by_channel: dict[int, int] = {}
+    metadata = {}
+    attachments: list[str] = []
+    start: int | None = None
+    end: int | None = None
+    for record in scan:
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            chans[record.id] = record
+        elif isinstance(record, Message):
+            n_by_channel[record.channel_id] = n_by_channel.get(record.channel_id, 0) + 1
+            start = record.log_time if start is None else min(start, record.log_time)
+            end = record.log_time if end is None else max(end, record.log_time)
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, McapAttachment):
+            attachments.append(record.name)
+    return RecordingSummary(
+        path=path,
+        finished=False,
+        indexed=False,
+        channels={
+            c.topic: _channel_summary(c, schemas.get(c.schema_id), n_by_channel.get(c.id, 0))
+            for c in chans.values()
+        },
+        metadata=metadata,
+        attachments=attachments,
+        message_count=sum(n_by_channel.values()),
+        start_log_time_ns=start,
+        end_log_time_ns=end,
+        profile=scan.header.profile if scan.header else "",
+        truncated=scan.truncated,
+    )
+
+
+def _channel_summary(channel: Channel, schema: Schema | None, count: int) -> ChannelSummary:
+    return ChannelSummary(
+        topic=channel.topic,
+        schema_name=schema.name if schema else "",
+        schema_encoding=schema.encoding if schema else "",
+        message_encoding=channel.message_encoding,
+        message_count=count,
+    )
+
+
+def _read_indexed(
+    path: Path, only: set[str] | None
+) -> tuple[dict[str, Topic], dict[str, dict[str, str]], dict[str, Attachment]]:
     found: dict[str, Topic] = {}
     metadata: dict[str, dict[str, str]] = {}
     attachments: dict[str, Attachment] = {}
@@ -295,6 +431,8 @@ def _read_indexed(path: Path) -> tuple[dict[str, Topic], dict[str, dict[str, str
         summ = reader.get_summary()
         if summ is not None:
             for ch in summ.channels.values():
+                if only is not None and ch.topic not in only:
+                    continue
                 sc = summ.schemas.get(ch.schema_id)
                 found[ch.topic] = Topic(
                     ch.topic, sc.name if sc else "", sc.encoding if sc else "", ch.message_encoding
@@ -303,8 +441,12 @@ def _read_indexed(path: Path) -> tuple[dict[str, Topic], dict[str, dict[str, str
             metadata[m.name] = dict(m.metadata)
         for a in reader.iter_attachments():
             attachments[a.name] = Attachment(a.name, a.media_type, bytes(a.data))
-        t0 = _t0(path, metadata)
-        for sc, ch, msg in reader.iter_messages(log_time_order=True):
+        t0 = _t0_from_metadata(path, metadata)
+        if only is not None and not found:
+            return found, metadata, attachments  # iter_messages(topics=[]) would mean "all"
+        for sc, ch, msg in reader.iter_messages(
+            topics=None if only is None else list(found), log_time_order=True
+        ):
             top = found.get(ch.topic)
             if top is None:
                 top = found[ch.topic] = Topic(
@@ -315,33 +457,24 @@ def _read_indexed(path: Path) -> tuple[dict[str, Topic], dict[str, dict[str, str
     return found, metadata, attachments
 
 
-def _t0(path: Path, metadata: dict[str, dict[str, str]]) -> int:
-    for name in (RECORDING_METADATA, "run"):
-        v = metadata.get(name, {}).get("t0_wall_ns")
-        if v is not None:
-            try:
-                return int(v)
-            except ValueError:
-                break
-    raise RecordingError(f"{path}: no usable t0_wall_ns in metadata {RECORDING_METADATA!r} or 'run'")
-
-
-def load(path: Path | str) -> Run:
-    """Load a recording, finished or truncated; raises RecordingError (one line) if unreadable."""
+def load(path: Path | str, topics: Iterable[str] | None = None) -> Run:
+    """Load a recording, finished or truncated, with every topic or only ``topics``; raises
+    RecordingError (one line naming the file) if it is unreadable."""
     path = Path(path)
+    only = None if topics is None else set(topics)
     s = summary(path)
     stop_reason = ""
     truncated = s.truncated
     try:
         if s.finished:
-            found, metadata, attachments = _read_indexed(path)
+            found, metadata, attachments = _read_indexed(path, only)
         else:
             with tempfile.TemporaryDirectory(prefix="hil-review-") as tmp:
                 fixed = Path(tmp) / "recovered.mcap"
                 rep = recover(path, fixed)
                 stop_reason = rep.stop_reason or ("no footer" if rep.truncated else "")
                 truncated = truncated or rep.truncated
-                found, metadata, attachments = _read_indexed(fixed)
+                found, metadata, attachments = _read_indexed(fixed, only)
     except RecordingError:
         raise
     except Exception as e:  # mcap raises a variety of errors on corrupt input
@@ -353,11 +486,34 @@ def load(path: Path | str) -> Run:
         truncated=truncated,
         stop_reason=stop_reason,
         profile=s.profile,
-        t0_wall_ns=_t0(path, metadata),
+        t0_wall_ns=_t0_from_metadata(path, metadata),
         metadata=metadata,
         attachments=attachments,
         topics=found,
     )
+
+
+def _topic(path: Path | str, topic: str) -> Topic:
+    found = load(path, [topic]).topics.get(topic)
+    if found is None:
+        raise RecordingError(f"{path}: no channel {topic!r}")
+    return found
+
+
+def read_json(path: Path | str, topic: str) -> list[tuple[int, dict[str, Any]]]:
+    """All messages of a JSON topic as ``(sim_time_us, payload)``, in log-time order (see :func:`load`)."""
+    try:
+        return _topic(path, topic).rows()
+    except RecordingError as e:
+        if str(e).startswith(str(path)):
+            raise
+        raise RecordingError(f"{path}: {e}") from None
+
+
+def read_proto(path: Path | str, topic: str, message_type: type[_P]) -> list[tuple[int, _P]]:
+    """All messages of a protobuf topic as ``(sim_time_us, message)``, in log-time order."""
+    t = _topic(path, topic)
+    return [(us, message_type.FromString(data)) for us, data in zip(t.t_us, t.data, strict=True)]
 
 
 def trajectory_distance(a: Run, b: Run) -> tuple[np.ndarray, np.ndarray]:
@@ -370,3 +526,18 @@ def trajectory_distance(a: Run, b: Run) -> tuple[np.ndarray, np.ndarray]:
     t = ta["t"][keep]
     pb = np.column_stack([np.interp(t, tb["t"], tb["pos"][:, i]) for i in range(3)])
     return t, np.linalg.norm(ta["pos"][keep] - pb, axis=1)
+
+
+__all__ = [
+    "Attachment",
+    "ChannelSummary",
+    "FaultWindow",
+    "RecordingSummary",
+    "Run",
+    "Topic",
+    "load",
+    "read_json",
+    "read_proto",
+    "summary",
+    "trajectory_distance",
+]
