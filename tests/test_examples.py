@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hil.links import cbuild
-from hil.recording import read_json
+from hil.record.reader import read_json
 from tests.conftest import REPO, SCENARIOS, hil
 
 PD = f"{sys.executable} examples/pymavlink_pd/pd_controller.py"

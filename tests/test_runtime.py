@@ -21,7 +21,7 @@ from controllers.model import VehicleModel
 from controllers.runtime import Runtime
 from hil.links import contract, protocol
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
-from hil.recording import read_json, read_proto
+from hil.record.reader import read_json, read_proto
 from tests.conftest import REPO, SCENARIOS, hil
 
 Q = np.array([1.0, 0.0, 0.0, 0.0])
@@ -182,7 +182,9 @@ def test_sigkill_of_the_harness_ends_the_controller(tmp_path: Path) -> None:
         assert ctrl is not None, "controller never started"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
-        deadline = time.monotonic() + 15  # generous (the contract says 1 s; the machine is loaded), under the old 30 s idle exit
+        deadline = (
+            time.monotonic() + 15
+        )  # generous (the contract says 1 s; the machine is loaded), under the old 30 s idle exit
         while time.monotonic() < deadline and _alive(ctrl):
             time.sleep(0.1)
         assert not _alive(ctrl), f"controller pid {ctrl} still running after the harness was SIGKILLed"
