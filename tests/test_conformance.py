@@ -12,8 +12,10 @@ from tests.conftest import hil
 BAD = f"{sys.executable} tests/data/bad_controller.py"
 
 
-def _check(*cmd: str, timeout: float = 300) -> tuple[int, dict[str, dict[str, object]]]:
-    r = hil("check-controller", "--json", "--startup-timeout", "240", *cmd, timeout=timeout)
+def _check(
+    cmd: str, startup_s: float = 240, timeout: float = 300
+) -> tuple[int, dict[str, dict[str, object]]]:
+    r = hil("check-controller", "--json", "--startup-timeout", str(startup_s), cmd, timeout=timeout)
     assert r.returncode in (0, 1), r.stdout + r.stderr
     rep = json.loads(r.stdout)
     return r.returncode, {str(x["name"]): x for x in rep["rules"]}
@@ -31,16 +33,11 @@ def _check(*cmd: str, timeout: float = 300) -> tuple[int, dict[str, dict[str, ob
     ],
 )
 def test_broken_controller_fails_naming_the_rule(mode: str, rule: str, evidence: str) -> None:
-    code, rules = _check(f"{BAD} {mode}") if mode != "garbage" else _check_garbage()
+    # garbage only never sends a HEARTBEAT: a short start-up wait is enough to see that
+    code, rules = _check(f"{BAD} {mode}", startup_s=3 if mode == "garbage" else 240)
     assert code == 1
     assert rules[rule]["passed"] is False
     assert evidence in str(rules[rule]["evidence"])
-
-
-def _check_garbage() -> tuple[int, dict[str, dict[str, object]]]:
-    r = hil("check-controller", "--json", "--startup-timeout", "3", f"{BAD} garbage", timeout=120)
-    assert r.returncode == 1, r.stdout + r.stderr
-    return r.returncode, {str(x["name"]): x for x in json.loads(r.stdout)["rules"]}
 
 
 @pytest.mark.timeout(600)
@@ -64,6 +61,9 @@ def test_unknown_controller_is_exit_2_listing_the_registered_names(tmp_path) -> 
         line = r.stderr.strip()
         assert len(line.splitlines()) == 1 and "Traceback" not in line, line
         assert "baseline, hybrid-explicit, hybrid-online" in line, line
-    r = hil("run", "scenarios/hover.yaml", "--controller", "no_such_module:Law", "--out", str(tmp_path))
-    assert r.returncode == 2 and "baseline, hybrid-explicit, hybrid-online" in r.stderr, r.stderr
-    assert list(tmp_path.iterdir()) == [], "no stray .controller.json (or anything) left behind"
+    for spec in ("does-not-exist", "no_such_module:Law"):
+        r = hil("run", "scenarios/hover.yaml", "--controller", spec, "--out", str(tmp_path))
+        assert r.returncode == 2 and "baseline, hybrid-explicit, hybrid-online" in r.stderr, r.stderr
+        assert list(tmp_path.iterdir()) == [], (
+            "no stray .controller.json (or anything) left behind (issue 18.12)"
+        )

@@ -43,7 +43,7 @@ def _tick(link: MavlinkEndpoint, t_us: int) -> tuple[dict[str, float], Any]:
     return protocol.decode_internals(internals[-1]), msgs[-1]
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(240)
 @pytest.mark.parametrize("controller", ["baseline", "hybrid-online"])
 def test_nan_frames_rejected_and_counted(tmp_path: Path, controller: str) -> None:
     link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
@@ -68,7 +68,9 @@ def test_nan_frames_rejected_and_counted(tmp_path: Path, controller: str) -> Non
         stderr=subprocess.PIPE,
     )
     try:
-        _wait(link, "HEARTBEAT", None, timeout_s=30.0)  # also teaches the link the node's port
+        _wait(
+            link, "HEARTBEAT", None, timeout_s=150.0
+        )  # also teaches the link the node's port; hybrid-online builds its MPC first (34 s at load 16)
         q = np.array([1.0, 0.0, 0.0, 0.0])
         pos = np.array([0.5, 0.0, -1.0])
         t = 20_000

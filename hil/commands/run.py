@@ -154,7 +154,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--seed", type=int, help="override the scenario's seed")
     r.add_argument("--clock", choices=("lockstep", "realtime"))
     r.add_argument(
-        "--controller", help="built-in name (baseline, hybrid-online, hybrid-explicit) or a command line"
+        "--controller",
+        help="a registered law (baseline, hybrid-online, hybrid-explicit, or one a package adds), "
+        "module:Class, or a command line",
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
