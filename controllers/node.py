@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 
@@ -105,5 +106,19 @@ def main(argv: list[str] | None = None) -> int:
     return serve(args)
 
 
+def run() -> None:
+    """Console entry point: :func:`main`, then leave at once.
+
+    Why ``os._exit``: the interpreter's teardown of a large law (the explicit tables, numba) took 3.7 s
+    at load 18, past the contract's shutdown grace; everything worth keeping (sockets, CAN bus, log) is
+    closed and flushed by then.
+    """
+    code = main()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
