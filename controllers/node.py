@@ -45,8 +45,16 @@ def build_parser() -> argparse.ArgumentParser:
         default="baseline",
         help="a registered law (python -m controllers.registry --list) or module:Class",
     )
-    p.add_argument("--mavlink", required=True, help="the plant's endpoint, udp:127.0.0.1:PORT")
-    p.add_argument("--config", help="the run's controller config (JSON, hil.links.contract.ControllerConfig)")
+    p.add_argument(
+        "--mavlink",
+        default=os.environ.get(contract.URL_ENV),
+        help=f"the plant's endpoint, udp:127.0.0.1:PORT (default ${contract.URL_ENV})",
+    )
+    p.add_argument(
+        "--config",
+        default=os.environ.get(contract.CONFIG_ENV),
+        help=f"the run's controller config, JSON (hil.links.contract.ControllerConfig; default ${contract.CONFIG_ENV})",
+    )
     p.add_argument("--model", help="VehicleModel overrides (YAML), e.g. identified attitude parameters")
     p.add_argument(
         "--tactile-timeout-s",
@@ -98,7 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         from controllers.hybrid.tables import build_main
 
         return build_main(rest[1:])
-    args = build_parser().parse_args(rest)
+    parser = build_parser()
+    args = parser.parse_args(rest)
+    if not args.mavlink:
+        parser.error(f"--mavlink is required (or ${contract.URL_ENV})")
     exit_with_parent()
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,8 +44,9 @@ def test_broken_controller_fails_naming_the_rule(mode: str, rule: str, evidence:
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("law", ["baseline", "hybrid-online", "hybrid-explicit"])
 def test_shipped_laws_conform(law: str) -> None:
+    # the installed console script, as a user types it: the URL and config come from the environment
     code, rules = _check(
-        f"{sys.executable} -m controllers.node --controller {law} --mavlink {{mavlink_url}} --config {{config}}",
+        f"{Path(sys.executable).parent / 'hil-controller'} --controller {law}",
         timeout=580,
     )
     failed = {n: r["evidence"] for n, r in rules.items() if r["required"] and r["passed"] is False}
@@ -54,7 +56,7 @@ def test_shipped_laws_conform(law: str) -> None:
 
 
 @pytest.mark.timeout(120)
-def test_unknown_controller_is_exit_2_listing_the_registered_names(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_unknown_controller_is_exit_2_listing_the_registered_names(tmp_path: Path) -> None:
     for spec in ("does-not-exist", "no_such_module:Law", "controllers.baseline:NoSuchClass"):
         r = hil("check-controller", spec)
         assert r.returncode == 2, (spec, r.stdout, r.stderr)
