@@ -1,0 +1,3 @@
+"""Static files of the harness (MJCF model, Foxglove layout), shipped as package data."""
+
+__all__: list[str] = []

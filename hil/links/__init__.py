@@ -1,0 +1,3 @@
+"""The wire side of the harness, the only part of ``hil`` a controller imports: frames, messages, links."""
+
+__all__ = ["can", "can_route", "frames", "protocol", "udp"]
