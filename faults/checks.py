@@ -41,7 +41,10 @@ def fault_took_effect(c: fs.FaultTookEffect, trace: Trace) -> CheckResult:
         if not records:
             return _r(name, math.inf, 0, False, "faults", f"no fault named {c.fault!r}")
     bad = [why for why in (_no_effect(r) for r in records) if why]
-    return _r(name, len(bad), 0, not bad, "faults", "; ".join(bad) or f"{len(records)} took effect")
+    # measured = faults without effect (bound 0); the unit and detail say so, so that a PASS row
+    # does not read "0 faults" as "no fault happened"
+    took = f"{len(records) - len(bad)} of {len(records)} took effect"
+    return _r(name, len(bad), 0, not bad, "faults without effect", "; ".join([took, *bad]))
 
 
 def _window(c: fs.EstimatorError | fs.DockedWithin, trace: Trace) -> tuple[Any, str]:

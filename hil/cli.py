@@ -142,10 +142,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
 
 def cmd_recover(args: argparse.Namespace, console: Console) -> int:
     rep = recover(Path(args.src), Path(args.dst))
-    console.print(
-        f"recovered {rep.messages} messages on {rep.channels} channels into {args.dst}"
-        + (" (input was truncated)" if rep.truncated else "")
-    )
+    console.print(rep.line(args.src, args.dst), highlight=False, soft_wrap=True)
     return EXIT_PASS
 
 

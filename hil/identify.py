@@ -40,9 +40,10 @@ from rich.console import Console
 from rich.table import Table
 from scipy import optimize, signal
 
-from hil.excitation import AXES
+from hil.excitation import AXES, ExcitationCfg, Window, schedule
 from hil.links.frames import quat_to_euler
-from hil.record import RecordingError, read_json, summary, topics
+from hil.record import RecordingError, topics
+from hil.record.reader import Run, load
 
 EXIT_OK, EXIT_INPUT = 0, 2
 MIN_COHERENCE = 0.5  # mean e -> y coherence in band below which an axis is refused (a fit to noise)
@@ -132,46 +133,114 @@ def _model(p: np.ndarray, w: np.ndarray, delay_s: float) -> np.ndarray:
 
 
 # -- reading -------------------------------------------------------------------------------------------
-def _topics(path: Path) -> dict[str, int]:
-    return {t: c.message_count for t, c in summary(path).channels.items()}
+@dataclass(frozen=True)
+class Signals:
+    """What a recording gives for identification: the complete excitation windows as aligned signals,
+    the axes refused (axis -> why: a window cut short or missing because the file is truncated) and
+    warnings (e.g. the file is truncated after the windows used)."""
+
+    axes: list[AxisSignals]
+    refused: dict[str, str]
+    warnings: list[str]
+
+
+def _expected_windows(run: Run) -> list[Window] | None:
+    """The excitation windows the run's attached scenario schedules; None without a usable scenario."""
+    sc = run.scenario()
+    cfg = getattr(sc, "excitation", None) if sc is not None else None
+    return schedule(cfg) if isinstance(cfg, ExcitationCfg) else None
+
+
+def _ended(run: Run) -> bool:
+    """True when the recording holds the run's end (a verdict) and nothing of it was cut off."""
+    return not run.truncated and run.finished and run.verdict() is not None
 
 
 def load_signals(path: Path, source: str = "attitude") -> list[AxisSignals]:
-    """Every excitation window of the recording at ``path`` as aligned signals (see module doc).
+    """The complete excitation windows of the recording at ``path`` as aligned signals (see module doc).
 
-    Raises IdentifyError when the recording has no excitation or no attitude measurement, and
-    RecordingError (from hil.record) when it is missing or not an MCAP file.
-    """
+    Raises IdentifyError when the recording has no excitation, no attitude measurement, or a window is
+    cut short (see :func:`read_signals`), and RecordingError (from hil.record) when it is missing or
+    not an MCAP file."""
+    sig = read_signals(path, source)
+    if sig.refused:
+        raise IdentifyError(f"{path}: " + "; ".join(f"{a}: {why}" for a, why in sig.refused.items()))
+    return sig.axes
+
+
+def read_signals(path: Path, source: str = "attitude") -> Signals:
+    """Every excitation window of the recording at ``path``, each complete one as aligned signals.
+
+    A window counts as complete when its samples reach the end the attached scenario schedules for
+    it (chirp and quiet tail); without a scenario, the window the file ends in is refused unless the
+    recording holds the run's end. A truncated recording thus refuses the axes it cut and warns for
+    the others. Raises IdentifyError when no axis is left to fit from."""
     path = Path(path)
-    counts = _topics(path)
-    if counts.get(topics.EXCITATION, 0) == 0:
+    meas_topic = topics.mavlink_topic("ATTITUDE_QUATERNION") if source == "attitude" else topics.TRUTH_STATE
+    run = load(path, [topics.EXCITATION, meas_topic])
+    if not run.has(topics.EXCITATION):
         raise IdentifyError(
             f"{path}: no excitation messages on {topics.EXCITATION}; record a scenario with an "
             "'excitation:' key (e.g. scenarios/identify_attitude.yaml) - refusing to fit to noise"
         )
-    meas_topic = topics.mavlink_topic("ATTITUDE_QUATERNION") if source == "attitude" else topics.TRUTH_STATE
-    if counts.get(meas_topic, 0) == 0:
+    if not run.has(meas_topic):
         raise IdentifyError(f"{path}: no messages on {meas_topic} (the measured attitude)")
+    try:
+        sig = _signals(run, meas_topic, source)
+    except (KeyError, IndexError, TypeError, ValueError) as e:  # a payload without the fields we read
+        raise IdentifyError(
+            f"{path}: {meas_topic} or {topics.EXCITATION}: malformed message ({e!r})"
+        ) from None
+    if not sig.axes:
+        raise IdentifyError(
+            f"{path}: no complete excitation window: "
+            + "; ".join(f"{a}: {w}" for a, w in sig.refused.items())
+        )
+    return sig
 
+
+def _signals(run: Run, meas_topic: str, source: str) -> Signals:
+    path = run.path
     meas: dict[int, tuple[float, float, float]] = {}
     if source == "attitude":
-        for _, m in read_json(path, meas_topic):
+        for _, m in run.rows(meas_topic):
             if m.get("direction", "plant->ctrl") != "plant->ctrl":
                 continue
             meas[int(m["time_boot_ms"]) * 1000] = quat_to_euler((m["q1"], m["q2"], m["q3"], m["q4"]))
     else:
-        for t, m in read_json(path, meas_topic):
+        for t, m in run.rows(meas_topic):
             r = m["rpy_ned"]
             meas[t] = (float(r[0]), float(r[1]), float(r[2]))
     windows: dict[int, list[tuple[int, dict[str, Any]]]] = {}
-    for t, m in read_json(path, topics.EXCITATION):
+    for t, m in run.rows(topics.EXCITATION):
         windows.setdefault(int(m["window"]), []).append((t, m))
 
+    ended = _ended(run)
+    cut = "" if ended else f" (the recording ends at sim t = {run.end_s:.3f} s: {_why_cut(run)})"
+    expected = _expected_windows(run)
+    refused: dict[str, str] = {}
+    if expected is not None:
+        for w in expected:
+            if w.index not in windows:
+                refused[w.axis] = f"window {w.t0_s:g}-{w.t1_s + w.tail_s:g} s not in the recording{cut}"
     out = []
-    for _, rows in sorted(windows.items()):
+    for index, rows in sorted(windows.items()):
         axis = rows[0][1]["axis"]
         if axis not in AXES:
             raise IdentifyError(f"{path}: {topics.EXCITATION}: unknown axis {axis!r}")
+        last_s = rows[-1][0] * 1e-6
+        want = next((w for w in expected if w.index == index), None) if expected is not None else None
+        if want is not None:
+            period_s = float(np.median(np.diff([t for t, _ in rows]))) * 1e-6 if len(rows) > 1 else 0.0
+            end_s = want.t1_s + want.tail_s
+            if last_s < end_s - 2 * period_s - 1e-9:
+                refused[axis] = (
+                    f"window cut short: samples up to {last_s:.3f} s of {want.t0_s:g}-{end_s:g} s{cut}"
+                )
+                continue
+        elif not ended and last_s >= run.end_s - 0.1:
+            refused[axis] = f"the recording ends inside this window (at {last_s:.3f} s){cut}"
+            continue
         k = AXES.index(axis)
         by_t = {t: m for t, m in rows if t in meas}
         ts = sorted(by_t)
@@ -203,7 +272,19 @@ def load_signals(path: Path, source: str = "attitude") -> list[AxisSignals]:
                 int(rows[0][1]["physics_dt_us"]) * 1e-6,
             )
         )
-    return out
+    warnings = []
+    if not ended and out:
+        used = ", ".join(a.axis for a in out)
+        warnings.append(
+            f"{path}: the run's end is not in the recording{cut}; {used}: complete windows, fitted"
+        )
+    return Signals(out, refused, warnings)
+
+
+def _why_cut(run: Run) -> str:
+    if run.truncated or not run.finished:
+        return f"truncated, {run.stop_reason or 'no footer'}"
+    return "no verdict, the run never finished"
 
 
 # -- frequency domain ----------------------------------------------------------------------------------
@@ -418,9 +499,17 @@ def identify(
     """Identify eq. (1) on every excitation window of the recording at ``path``.
 
     ``source``: 'attitude' (ATTITUDE_QUATERNION frames) or 'truth'; ``delay_s``: the model's fixed input
-    delay tau (s), by default minus half the recorded physics step (see the module doc)."""
+    delay tau (s), by default minus half the recorded physics step (see the module doc). Raises
+    IdentifyError when a window is cut short (a truncated recording): see :func:`read_signals`."""
+    return fit_axes(path, load_signals(path, source), delay_s, min_coherence)
+
+
+def fit_axes(
+    path: Path, signals: list[AxisSignals], delay_s: float | None = None, min_coherence: float = MIN_COHERENCE
+) -> list[AxisFit]:
+    """Eq. (1) fitted on each axis's signals (``path`` names the recording in errors)."""
     fits = []
-    for sig in load_signals(path, source):
+    for sig in signals:
         fs = sig.fs
         if sig.f1_hz > 0.4 * fs:
             raise IdentifyError(
@@ -536,14 +625,18 @@ def bode_plot(fit: AxisFit, out: Path) -> None:
 def cmd_identify(args: argparse.Namespace, console: Console) -> int:
     """``hil identify RUN.mcap [--out params.yaml] [--plots DIR]``."""
     path = Path(args.recording)
+    err = Console(stderr=True, soft_wrap=True)
     try:
         if path.suffix != ".mcap" and not path.name.endswith(".mcap.partial"):
             raise IdentifyError(f"{path}: expected an MCAP recording (RUN.mcap)")
         delay = None if args.delay_us is None else args.delay_us * 1e-6
-        fits = identify(path, args.source, delay, args.min_coherence)
+        sig = read_signals(path, args.source)
+        fits = fit_axes(path, sig.axes, delay, args.min_coherence)
     except (IdentifyError, RecordingError) as exc:
-        Console(stderr=True, soft_wrap=True).print(f"error: {exc}", markup=False, highlight=False)
+        err.print(f"error: {exc}", markup=False, highlight=False)
         return EXIT_INPUT
+    for line in sig.warnings:
+        err.print(f"warning: {line}", markup=False, highlight=False)
     table = Table(title=f"eq. (1) + dead time (c = b) identified from {path.name} ({args.source})")
     for col in ("axis", "b 1/s²", "bd 1/s", "c 1/s²", "tau ms", "VAF %", "band Hz", "coh", "(1) alone VAF %"):
         table.add_column(col)
@@ -561,6 +654,10 @@ def cmd_identify(args: argparse.Namespace, console: Console) -> int:
             f"{fit.vaf_pct:.1f}",
         )
     console.print(table)
+    if sig.refused:  # a partial parameter file would mix fitted and default axes: write none
+        refused = "; ".join(f"{axis} refused: {why}" for axis, why in sig.refused.items())
+        err.print(f"error: {path}: {refused}; no parameters written", markup=False, highlight=False)
+        return EXIT_INPUT
     if args.out:
         out = Path(args.out)
         write_params(fits, out, path)

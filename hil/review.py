@@ -58,15 +58,23 @@ def _finite_or_none(v: float | None) -> float | None:
 
 
 def status_line(run: Run) -> str:
-    """One line: finished and indexed, or unfinished/truncated and how much it holds."""
+    """One line: finished and indexed, rebuilt by ``hil recover``, or unfinished/truncated, and how
+    much it holds. A rebuilt file is finished and indexed, but the run it holds may never have been."""
+    n = sum(t.count for t in run.topics.values())
+    if run.recovered:
+        ran = "the run finished (verdict recorded)" if run.verdict() is not None else "the run never finished"
+        return (
+            f"recovered by hil recover from a truncated recording: {ran}; indexed, {n} messages "
+            f"up to sim t = {run.end_s:.3f} s"
+        )
     if run.finished and run.indexed:
-        return f"finished and indexed ({sum(t.count for t in run.topics.values())} messages, sim 0-{run.end_s:.3f} s)"
+        return f"finished and indexed ({n} messages, sim 0-{run.end_s:.3f} s)"
     if run.finished:
         return "finished but NOT indexed (no chunk indexes or statistics: Foxglove must scan it)"
     why = f"; scan stopped: {run.stop_reason}" if run.stop_reason else ""
     return (
         f"NOT finished: no footer or index (the recorder was killed before closing, e.g. SIGKILL){why}; "
-        f"showing what a linear scan recovers: {sum(t.count for t in run.topics.values())} messages "
+        f"showing what a linear scan recovers: {n} messages "
         f"up to sim t = {run.end_s:.3f} s"
     )
 
@@ -111,6 +119,7 @@ def review_data(run: Run) -> dict[str, Any]:
         "finished": run.finished,
         "indexed": run.indexed,
         "truncated": run.truncated,
+        "recovered": run.recovered,
         "stop_reason": run.stop_reason,
         "profile": run.profile,
         "end_s": run.end_s,
@@ -210,7 +219,7 @@ def _ok(p: Any) -> str:
 
 def render(console: Console, data: dict[str, Any]) -> None:
     """Print a review (the dict of :func:`review_data`) with rich."""
-    colour = "green" if data["finished"] and data["indexed"] else "red"
+    colour = "green" if data["finished"] and data["indexed"] and not data["recovered"] else "red"
     console.print(f"[bold]{data['file']}[/]")
     console.print(f"[{colour}]{data['status']}[/]", highlight=False)
     meta = Table(title="run metadata", show_header=False)

@@ -20,7 +20,7 @@ from mcap.records import DataEnd, Footer
 from mcap.stream_reader import StreamReader
 
 from hil import cli, plots
-from hil.record import recover, summary
+from hil.record import read_json, recover, summary
 from tests._hilruns import Recordings, get, get_fault_run, hil
 
 TS_DIR = Path(__file__).parent / "ts"
@@ -371,3 +371,28 @@ def test_review_fault_timeline_and_blackout_figure(
     assert (tmp_path / "estimator.png").stat().st_size > 10_000
     text = hil("review", str(path)).stdout
     assert "fault timeline" in text and w["fault"] in text
+
+
+@pytest.mark.timeout(240)
+def test_review_fault_timeline_shows_end_counters_whole(
+    tmp_path_factory: pytest.TempPathFactory, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """#18 item 4: a fault window shows the fault's counters at its end (not the start event's zeros),
+    every field whole (no cut at 160 characters, in --json and in the table), and the
+    fault_took_effect row says how many faults took effect instead of "0 faults"."""
+    path, _ = get_fault_run(tmp_path_factory)
+    _, data = review_json(capsys, path)
+    ends = {d["fault"]: d for _, d in read_json(path, "/fault/state") if d["event"] == "end"}
+    [w] = [w for w in data["faults"]["windows"] if w["fault"] in ends and "mocap" in w["detail"]]
+    end = ends[w["fault"]]
+    suppressed = end["counters"]["frames_suppressed"]
+    assert end["took_effect"] is True and suppressed > 0
+    fields = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in end["counters"].items()]
+    fields += [f"end_reason={end['end_reason']}", "took_effect=True", f"trigger={end['trigger']}"]
+    for f in fields:
+        assert f in w["detail"], (f, w["detail"])
+    text = hil("review", str(path)).stdout
+    assert f"frames_suppressed={suppressed:g}" in text and "frames_suppressed=0," not in text
+    [row] = [c for c in data["checks"] if c["name"] == "fault_took_effect"]
+    assert row["passed"] and row["detail"].startswith("1 of 1 took effect"), row
+    assert row["unit"] == "faults without effect"

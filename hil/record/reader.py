@@ -30,7 +30,7 @@ from mcap.records import Attachment as McapAttachment
 from mcap.records import Channel, Message, Metadata, Schema
 
 from hil.record import RECORDING_METADATA, RecordingError, topics
-from hil.record.repair import TORN, TolerantScan, check_file, recover
+from hil.record.repair import RECOVERED_MARK, TORN, TolerantScan, check_file, describe, recover
 from hil.scenario import Scenario, ScenarioError, parse_scenario
 
 _P = TypeVar("_P", bound=ProtoMessage)
@@ -63,6 +63,7 @@ class RecordingSummary:
     end_log_time_ns: int | None
     profile: str = ""
     truncated: bool = False
+    library: str = ""  # the header's; hil.record.repair.recover appends RECOVERED_MARK
 
 
 _NEUTRAL_WORDS = {"summary", "status", "report"}
@@ -103,10 +104,16 @@ class Topic:
         if self._json is None:
             if self.message_encoding != "json":
                 raise RecordingError(f"topic {self.name!r} is {self.message_encoding}, not JSON")
-            try:
-                self._json = [json.loads(d) for d in self.data]
-            except ValueError as e:
-                raise RecordingError(f"topic {self.name!r} holds a message that is not JSON ({e})") from None
+            out = []
+            for i, d in enumerate(self.data):
+                try:
+                    m = json.loads(d)
+                except ValueError as e:
+                    raise RecordingError(f"topic {self.name!r}: message {i} is not JSON ({e})") from None
+                if not isinstance(m, dict):
+                    raise RecordingError(f"topic {self.name!r}: message {i} is not a JSON object")
+                out.append(m)
+            self._json = out
         return self._json
 
     def rows(self) -> list[tuple[int, dict[str, Any]]]:
@@ -125,7 +132,8 @@ class Attachment:
 
 @dataclass(frozen=True)
 class FaultWindow:
-    """A fault's active interval in sim seconds; ``end_s`` is None when it never ended in the file."""
+    """A fault's active interval in sim seconds; ``end_s`` is None when it never ended in the file;
+    ``detail``: its state at the end of the interval (counters, took_effect, end reason)."""
 
     name: str
     start_s: float
@@ -143,12 +151,18 @@ class Run:
     truncated: bool
     stop_reason: str
     profile: str
+    library: str
     t0_wall_ns: int
     metadata: dict[str, dict[str, str]]
     attachments: dict[str, Attachment]
     topics: dict[str, Topic]
 
     # ---- generic ----
+    @property
+    def recovered(self) -> bool:
+        """True when the file was rebuilt by ``hil recover`` (:func:`hil.record.repair.recover`)."""
+        return self.library.endswith(RECOVERED_MARK)
+
     @property
     def end_s(self) -> float:
         """Sim time of the last message (s), 0 for an empty recording."""
@@ -238,18 +252,22 @@ class Run:
         return out
 
     def fault_windows(self) -> list[FaultWindow]:
-        """Active intervals of each fault, paired start -> next inactive message of the same name."""
+        """Active intervals of each fault, paired start -> next inactive message of the same name. A
+        window's detail is the fault's state at its end (the end event's counters, e.g.
+        frames_suppressed=163, took_effect=True), or at the run-end summary for a fault still active."""
         open_: dict[str, tuple[float, str]] = {}
         out: list[FaultWindow] = []
+        last: dict[str, str] = {}  # latest detail of each fault (the run-end summary when there is one)
         for t, name, active, detail in self.fault_events():
+            last[name] = detail
             if active is None:
                 continue
             if active and name not in open_:
                 open_[name] = (t, detail)
             elif not active and name in open_:
-                t0, det = open_.pop(name)
-                out.append(FaultWindow(name, t0, t, det))
-        out.extend(FaultWindow(n, t0, None, det) for n, (t0, det) in open_.items())
+                t0, _ = open_.pop(name)
+                out.append(FaultWindow(name, t0, t, detail))
+        out.extend(FaultWindow(n, t0, None, last.get(n, det)) for n, (t0, det) in open_.items())
         return sorted(out, key=lambda w: w.start_s)
 
     def checks(self) -> list[dict[str, Any]]:
@@ -318,7 +336,7 @@ def _detail(d: dict[str, Any]) -> str:
             parts.extend(f"{k2}={v2:g}" if isinstance(v2, float) else f"{k2}={v2}" for k2, v2 in v.items())
         else:
             parts.append(f"{k}={v}")
-    return ", ".join(parts)[:160]
+    return ", ".join(parts)
 
 
 def _finished_reader_summary(path: Path) -> Any | None:
@@ -326,7 +344,7 @@ def _finished_reader_summary(path: Path) -> Any | None:
     with open(path, "rb") as f:
         try:
             return make_reader(f).get_summary()
-        except TORN:
+        except (*TORN, OSError):  # OSError: a file shorter than magic + footer makes it seek before 0
             return None
 
 
@@ -341,10 +359,20 @@ def _t0_from_metadata(path: Path, metadata: dict[str, dict[str, str]]) -> int:
     raise RecordingError(f"{path}: no t0_wall_ns in metadata {RECORDING_METADATA!r} or 'run'")
 
 
-def summary(path: Path) -> RecordingSummary:
+def summary(path: Path | str) -> RecordingSummary:
     """Describe a recording: channels with schema names and counts, metadata, attachment names,
-    and whether it is finished and indexed. A ``.partial`` is scanned up to its torn tail."""
+    and whether it is finished and indexed. A ``.partial`` is scanned up to its torn tail.
+    Raises RecordingError (one line naming the file) for anything that is not a readable MCAP."""
     path = Path(path)
+    try:
+        return _summary(path)
+    except RecordingError:
+        raise
+    except Exception as e:  # untrusted bytes: mcap's reader raises many types on a corrupt summary
+        raise RecordingError(f"{path}: unreadable recording ({describe(e)})") from None
+
+
+def _summary(path: Path) -> RecordingSummary:
     check_file(path)
     summ = _finished_reader_summary(path)
     if summ is not None:
@@ -370,6 +398,7 @@ def summary(path: Path) -> RecordingSummary:
             start_log_time_ns=stats.message_start_time if stats and total else None,
             end_log_time_ns=stats.message_end_time if stats and total else None,
             profile=header.profile,
+            library=header.library,
         )
     scan = TolerantScan(path)
     schemas: dict[int, Schema] = {}
@@ -407,6 +436,7 @@ def summary(path: Path) -> RecordingSummary:
         end_log_time_ns=end,
         profile=scan.header.profile if scan.header else "",
         truncated=scan.truncated,
+        library=scan.header.library if scan.header else "",
     )
 
 
@@ -477,8 +507,8 @@ def load(path: Path | str, topics: Iterable[str] | None = None) -> Run:
                 found, metadata, attachments = _read_indexed(fixed, only)
     except RecordingError:
         raise
-    except Exception as e:  # mcap raises a variety of errors on corrupt input
-        raise RecordingError(f"{path}: unreadable recording ({type(e).__name__}: {e})") from None
+    except Exception as e:  # untrusted bytes: mcap raises a variety of errors on corrupt input
+        raise RecordingError(f"{path}: unreadable recording ({describe(e)})") from None
     return Run(
         path=path,
         finished=s.finished,
@@ -486,6 +516,7 @@ def load(path: Path | str, topics: Iterable[str] | None = None) -> Run:
         truncated=truncated,
         stop_reason=stop_reason,
         profile=s.profile,
+        library=s.library,
         t0_wall_ns=_t0_from_metadata(path, metadata),
         metadata=metadata,
         attachments=attachments,

@@ -23,6 +23,9 @@ from mcap.writer import CompressionType, Writer
 
 from hil.record import RecordingError
 
+#: Appended to the header's library string by :func:`recover`, so a reader can tell a rebuilt file.
+RECOVERED_MARK = " (recovered)"
+
 
 @dataclass(frozen=True)
 class RecoverReport:
@@ -37,6 +40,15 @@ class RecoverReport:
     metadata: int = 0
     attachments: int = 0
     stop_reason: str = ""
+
+    def line(self, src: Path | str, dst: Path | str) -> str:
+        """What ``hil recover`` prints: whether ``src`` was truncated (its run never finished) or
+        already finished, and what ``dst`` now holds."""
+        held = f"{self.messages} messages on {self.channels} channels"
+        if self.truncated:
+            why = f" ({self.stop_reason})" if self.stop_reason else ""
+            return f"{src}: truncated{why}, the run never finished; recovered {held} into {dst} (indexed)"
+        return f"{src}: already finished; rewrote {held} into {dst} (indexed)"
 
 
 # Everything a torn or corrupt tail can raise inside mcap's stream reader: EndOfFile,
@@ -141,7 +153,7 @@ def recover(src: Path, dst: Path) -> RecoverReport:
             writer = Writer(out, compression=CompressionType.ZSTD, enable_data_crcs=True)
             for record in scan:
                 if isinstance(record, Header):
-                    writer.start(profile=record.profile, library=f"{record.library} (recovered)")
+                    writer.start(profile=record.profile, library=record.library + RECOVERED_MARK)
                 elif isinstance(record, Schema):
                     if record.id not in remap.schemas:
                         remap.schemas[record.id] = writer.register_schema(
@@ -185,6 +197,12 @@ def recover(src: Path, dst: Path) -> RecoverReport:
     except OSError as e:
         tmp.unlink(missing_ok=True)
         raise RecordingError(f"{dst}: cannot write recovered file: {e.strerror or e}") from None
+    except RecordingError:
+        tmp.unlink(missing_ok=True)
+        raise
+    except Exception as e:  # untrusted bytes that parse but cannot be rewritten (bad ids, ...)
+        tmp.unlink(missing_ok=True)
+        raise RecordingError(f"{src}: cannot recover ({describe(e)})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -200,4 +218,4 @@ def recover(src: Path, dst: Path) -> RecoverReport:
     )
 
 
-__all__ = ["TORN", "RecoverReport", "TolerantScan", "check_file", "describe", "recover"]
+__all__ = ["RECOVERED_MARK", "TORN", "RecoverReport", "TolerantScan", "check_file", "describe", "recover"]
