@@ -16,13 +16,15 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from hil.errors import InputError
+
 #: The MCAP header's profile of every recording the harness writes.
 PROFILE = "aerial-hil"
 #: Name of the metadata record the recorder writes first: t0 and the time convention.
 RECORDING_METADATA = "hil.recording"
 
 
-class RecordingError(Exception):
+class RecordingError(InputError):
     """A recording could not be written or read; the message is one line naming the file."""
 
 
