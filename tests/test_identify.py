@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from mcap.reader import make_reader
 
 from controllers.model import VehicleModel
 from hil.excitation import ExcitationCfg, ExcitationHook, schedule
@@ -276,6 +277,31 @@ def test_no_excitation_is_a_clear_error(runs: Runs, tmp_path: Path) -> None:
     assert res.returncode == 2
     assert "no excitation" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "p.yaml").exists()
+
+
+@pytest.mark.timeout(300)
+def test_truncated_recording_refuses_the_cut_axes(runs: Runs, tmp_path: Path) -> None:
+    """#19: a recording cut inside the pitch window (15-28.5 s) is not fitted as if whole: roll is
+    fitted and shown, pitch (cut short) and yaw (missing) are refused by name with what is missing,
+    and no parameter file is written (exit 2). Before, this returned 0 with fits from partial data."""
+    src = runs.no_lag
+    with open(src, "rb") as f:
+        summ = make_reader(f).get_summary()
+    assert summ is not None
+    t0 = int(summary(src).metadata["hil.recording"]["t0_wall_ns"])
+    chunks = sorted(summ.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    chunk = next(c for c in chunks if c.message_end_time >= t0 + 17_000_000_000)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length])
+    assert 17.0 <= (summary(cut).end_log_time_ns - t0) / 1e9 < 28.5  # type: ignore[operator]
+    out = tmp_path / "p.yaml"
+    res = hil("identify", str(cut), "--out", str(out))
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "roll" in res.stdout and "VAF" in res.stdout  # the complete axis: fitted and shown
+    assert "pitch refused: window cut short" in res.stderr, res.stderr
+    assert "yaw refused: window 28.5-42 s not in the recording" in res.stderr, res.stderr
+    assert "truncated" in res.stderr and "no parameters written" in res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()
 
 
 @pytest.mark.timeout(30)

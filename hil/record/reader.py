@@ -6,17 +6,16 @@
 - :func:`read_json` / :func:`read_proto` return one topic's messages with their sim time.
 
 A finished recording is read through its summary and chunk indexes (``make_reader``, CRCs checked). A
-``.partial`` left by a crash (or any file without a usable footer) is first rebuilt with
-:func:`hil.record.repair.recover` into a temporary file, so a reader sees exactly what ``hil recover``
-keeps, and the stop reason is reported. Payloads stay as bytes until a topic is asked for (JSON
-decoded once, then cached). Unknown topics are still listed with their counts and rates.
+``.partial`` left by a crash (or any file without a usable footer) is read in one linear pass, CRCs
+checked, over the records :func:`hil.record.repair.kept` keeps, so a reader sees exactly what
+``hil recover`` keeps, and the stop reason is reported. Payloads stay as bytes until a topic is asked
+for (JSON decoded once, then cached). Unknown topics are still listed with their counts and rates.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,13 +23,14 @@ from typing import Any, TypeVar
 
 import numpy as np
 import yaml
+from google.protobuf.message import DecodeError
 from google.protobuf.message import Message as ProtoMessage
 from mcap.reader import make_reader
 from mcap.records import Attachment as McapAttachment
 from mcap.records import Channel, Message, Metadata, Schema
 
 from hil.record import RECORDING_METADATA, RecordingError, topics
-from hil.record.repair import RECOVERED_MARK, TORN, TolerantScan, check_file, describe, recover
+from hil.record.repair import RECOVERED_MARK, TORN, TolerantScan, check_file, describe, kept
 from hil.scenario import Scenario, ScenarioError, parse_scenario
 
 _P = TypeVar("_P", bound=ProtoMessage)
@@ -81,6 +81,7 @@ class Topic:
     message_encoding: str
     t_us: list[int] = field(default_factory=list)
     data: list[bytes] = field(default_factory=list)
+    source: str = ""  # the recording's path, for error messages
     _json: list[dict[str, Any]] | None = None
 
     @property
@@ -103,15 +104,21 @@ class Topic:
         """Payloads decoded as JSON (cached); raises RecordingError on a non-JSON topic."""
         if self._json is None:
             if self.message_encoding != "json":
-                raise RecordingError(f"topic {self.name!r} is {self.message_encoding}, not JSON")
+                raise RecordingError(
+                    f"{self.source}: topic {self.name!r} is {self.message_encoding}, not JSON"
+                )
             out = []
             for i, d in enumerate(self.data):
                 try:
                     m = json.loads(d)
                 except ValueError as e:
-                    raise RecordingError(f"topic {self.name!r}: message {i} is not JSON ({e})") from None
+                    raise RecordingError(
+                        f"{self.source}: topic {self.name!r}: message {i} is not JSON ({e})"
+                    ) from None
                 if not isinstance(m, dict):
-                    raise RecordingError(f"topic {self.name!r}: message {i} is not a JSON object")
+                    raise RecordingError(
+                        f"{self.source}: topic {self.name!r}: message {i} is not a JSON object"
+                    )
                 out.append(m)
             self._json = out
         return self._json
@@ -156,6 +163,10 @@ class Run:
     metadata: dict[str, dict[str, str]]
     attachments: dict[str, Attachment]
     topics: dict[str, Topic]
+
+    def __post_init__(self) -> None:
+        for t in self.topics.values():
+            t.source = str(self.path)
 
     # ---- generic ----
     @property
@@ -487,36 +498,81 @@ def _read_indexed(
     return found, metadata, attachments
 
 
+def _read_scan(
+    path: Path, scan: TolerantScan, only: set[str] | None
+) -> tuple[dict[str, Topic], dict[str, dict[str, str]], dict[str, Attachment]]:
+    """A ``.partial`` read in one linear pass over the records :func:`hil.record.repair.kept` keeps:
+    the same topics, messages, metadata and attachments as the file ``hil recover`` would write."""
+    schemas: dict[int, Schema] = {}
+    by_channel: dict[int, Topic] = {}
+    found: dict[str, Topic] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, Attachment] = {}
+    messages: dict[str, list[tuple[int, bytes]]] = {}
+    for record in kept(scan):
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            if only is not None and record.topic not in only:
+                continue
+            top = found.get(record.topic)
+            if top is None:
+                sc = schemas.get(record.schema_id)
+                top = found[record.topic] = Topic(
+                    record.topic, sc.name if sc else "", sc.encoding if sc else "", record.message_encoding
+                )
+                messages[record.topic] = []
+            by_channel[record.id] = top
+        elif isinstance(record, Message):
+            top = by_channel.get(record.channel_id)
+            if top is not None:
+                messages[top.name].append((record.log_time, bytes(record.data)))
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, McapAttachment):
+            attachments[record.name] = Attachment(record.name, record.media_type, bytes(record.data))
+    t0 = _t0_from_metadata(path, metadata)
+    for name, rows in messages.items():
+        rows.sort(key=lambda r: r[0])  # stable: file order within a log time, as the index gives
+        found[name].t_us = [(t - t0) // 1000 for t, _ in rows]
+        found[name].data = [d for _, d in rows]
+    return found, metadata, attachments
+
+
 def load(path: Path | str, topics: Iterable[str] | None = None) -> Run:
     """Load a recording, finished or truncated, with every topic or only ``topics``; raises
     RecordingError (one line naming the file) if it is unreadable."""
     path = Path(path)
-    only = None if topics is None else set(topics)
-    s = summary(path)
-    stop_reason = ""
-    truncated = s.truncated
     try:
-        if s.finished:
-            found, metadata, attachments = _read_indexed(path, only)
-        else:
-            with tempfile.TemporaryDirectory(prefix="hil-review-") as tmp:
-                fixed = Path(tmp) / "recovered.mcap"
-                rep = recover(path, fixed)
-                stop_reason = rep.stop_reason or ("no footer" if rep.truncated else "")
-                truncated = truncated or rep.truncated
-                found, metadata, attachments = _read_indexed(fixed, only)
+        return _load(path, None if topics is None else set(topics))
     except RecordingError:
         raise
     except Exception as e:  # untrusted bytes: mcap raises a variety of errors on corrupt input
         raise RecordingError(f"{path}: unreadable recording ({describe(e)})") from None
+
+
+def _load(path: Path, only: set[str] | None) -> Run:
+    check_file(path)
+    if _finished_reader_summary(path) is not None:
+        s = _summary(path)
+        found, metadata, attachments = _read_indexed(path, only)
+        finished, indexed, truncated, stop_reason = True, s.indexed, False, ""
+        profile, library = s.profile, s.library
+    else:
+        scan = TolerantScan(path)
+        found, metadata, attachments = _read_scan(path, scan, only)
+        finished = indexed = False
+        truncated, stop_reason = scan.truncated, scan.stop_reason
+        profile = scan.header.profile if scan.header else ""
+        library = scan.header.library if scan.header else ""
     return Run(
         path=path,
-        finished=s.finished,
-        indexed=s.indexed,
+        finished=finished,
+        indexed=indexed,
         truncated=truncated,
         stop_reason=stop_reason,
-        profile=s.profile,
-        library=s.library,
+        profile=profile,
+        library=library,
         t0_wall_ns=_t0_from_metadata(path, metadata),
         metadata=metadata,
         attachments=attachments,
@@ -533,18 +589,21 @@ def _topic(path: Path | str, topic: str) -> Topic:
 
 def read_json(path: Path | str, topic: str) -> list[tuple[int, dict[str, Any]]]:
     """All messages of a JSON topic as ``(sim_time_us, payload)``, in log-time order (see :func:`load`)."""
-    try:
-        return _topic(path, topic).rows()
-    except RecordingError as e:
-        if str(e).startswith(str(path)):
-            raise
-        raise RecordingError(f"{path}: {e}") from None
+    return _topic(path, topic).rows()
 
 
 def read_proto(path: Path | str, topic: str, message_type: type[_P]) -> list[tuple[int, _P]]:
     """All messages of a protobuf topic as ``(sim_time_us, message)``, in log-time order."""
     t = _topic(path, topic)
-    return [(us, message_type.FromString(data)) for us, data in zip(t.t_us, t.data, strict=True)]
+    out = []
+    for i, (us, data) in enumerate(zip(t.t_us, t.data, strict=True)):
+        try:
+            out.append((us, message_type.FromString(data)))
+        except DecodeError as e:
+            raise RecordingError(
+                f"{path}: topic {topic!r}: message {i} is not a {message_type.__name__} ({e})"
+            ) from None
+    return out
 
 
 def trajectory_distance(a: Run, b: Run) -> tuple[np.ndarray, np.ndarray]:

@@ -3,8 +3,8 @@
 A ``.partial`` left by a crash has no footer. mcap's ``StreamReader`` reads it linearly but tolerates
 nothing, so :class:`TolerantScan` stops at the first record that does not parse, does not fit in the
 file or fails its CRC, and reports the rest as truncated. :func:`recover` (``hil recover``) rewrites
-everything before that point as a proper indexed file; :func:`hil.record.reader.load` reads a
-``.partial`` through it, so a review sees exactly what ``hil recover`` keeps.
+everything before that point (:func:`kept`) as a proper indexed file; :func:`hil.record.reader.load`
+reads a ``.partial`` through the same :func:`kept`, so a review sees exactly what ``hil recover`` keeps.
 """
 
 from __future__ import annotations
@@ -122,6 +122,33 @@ def describe(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
 
 
+def kept(scan: TolerantScan) -> Iterator[McapRecord]:
+    """The records of ``scan`` that make a consistent file: what :func:`recover` rewrites and
+    :func:`hil.record.reader.load` reads from a ``.partial``. Repeated schemas and channels are
+    yielded once; the scan ends (``truncated``, with a stop reason) at a channel before its schema
+    or a message on a channel not yet seen, as a torn tail would."""
+    schemas: set[int] = set()
+    channels: set[int] = set()
+    for record in scan:
+        if isinstance(record, Schema):
+            if record.id in schemas:
+                continue
+            schemas.add(record.id)
+        elif isinstance(record, Channel):
+            if record.id in channels:
+                continue
+            if record.schema_id != 0 and record.schema_id not in schemas:
+                scan.truncated = True
+                scan.stop_reason = f"channel {record.topic!r} before its schema"
+                return
+            channels.add(record.id)
+        elif isinstance(record, Message) and record.channel_id not in channels:
+            scan.truncated = True
+            scan.stop_reason = f"message on unknown channel id {record.channel_id}"
+            return
+        yield record
+
+
 @dataclass
 class _Remap:
     """Source ids -> ids in the rebuilt file (the mcap Writer numbers schemas/channels itself)."""
@@ -151,32 +178,22 @@ def recover(src: Path, dst: Path) -> RecoverReport:
     try:
         with open(tmp, "wb") as out:
             writer = Writer(out, compression=CompressionType.ZSTD, enable_data_crcs=True)
-            for record in scan:
+            for record in kept(scan):
                 if isinstance(record, Header):
                     writer.start(profile=record.profile, library=record.library + RECOVERED_MARK)
                 elif isinstance(record, Schema):
-                    if record.id not in remap.schemas:
-                        remap.schemas[record.id] = writer.register_schema(
-                            record.name, record.encoding, record.data
-                        )
+                    remap.schemas[record.id] = writer.register_schema(
+                        record.name, record.encoding, record.data
+                    )
                 elif isinstance(record, Channel):
-                    if record.id not in remap.channels:
-                        if record.schema_id != 0 and record.schema_id not in remap.schemas:
-                            scan.truncated = True
-                            scan.stop_reason = f"channel {record.topic!r} before its schema"
-                            break
-                        remap.channels[record.id] = writer.register_channel(
-                            record.topic,
-                            record.message_encoding,
-                            remap.schemas.get(record.schema_id, 0),
-                            dict(record.metadata),
-                        )
+                    remap.channels[record.id] = writer.register_channel(
+                        record.topic,
+                        record.message_encoding,
+                        remap.schemas.get(record.schema_id, 0),
+                        dict(record.metadata),
+                    )
                 elif isinstance(record, Message):
-                    cid = remap.channels.get(record.channel_id)
-                    if cid is None:
-                        scan.truncated = True
-                        scan.stop_reason = f"message on unknown channel id {record.channel_id}"
-                        break
+                    cid = remap.channels[record.channel_id]
                     writer.add_message(
                         cid, record.log_time, record.data, record.publish_time, record.sequence
                     )
@@ -218,4 +235,13 @@ def recover(src: Path, dst: Path) -> RecoverReport:
     )
 
 
-__all__ = ["RECOVERED_MARK", "TORN", "RecoverReport", "TolerantScan", "check_file", "describe", "recover"]
+__all__ = [
+    "RECOVERED_MARK",
+    "TORN",
+    "RecoverReport",
+    "TolerantScan",
+    "check_file",
+    "describe",
+    "kept",
+    "recover",
+]
