@@ -93,6 +93,43 @@ def _log_lines(run: Run) -> list[dict[str, Any]]:
     return out
 
 
+#: Histogram bin edges (ms) of answer latency and step lateness: the same as /link/histogram's.
+TIMING_EDGES_MS = (0.0, 0.25, 0.5, 1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048)
+_TIMING = (
+    ("answer_latency", "answer_latency_us", "controller answer latency: tick marker to its setpoint (wall)"),
+    ("step_lateness", "step_lateness_us", "plant step lateness against the wall clock"),
+)
+
+
+def timing_data(run: Run) -> dict[str, Any]:
+    """Per-tick real-time timing from /link/timing (a ``--clock realtime`` or serial-link run): for
+    answer latency and step lateness, the number of ticks, p50 / p99 / max (ms) and a histogram over
+    :data:`TIMING_EDGES_MS` (the first bin holds everything below 0 ms, the last everything above);
+    empty when the run recorded no timing (a lockstep UDP run)."""
+    rows = [d for _, d in run.rows(topics.LINK_TIMING)]
+    out: dict[str, Any] = {}
+    for key, field_, what in _TIMING:
+        ms = np.array(
+            [float(v) / 1e3 for d in rows if isinstance(v := d.get(field_), int | float)], dtype=float
+        )
+        ms = ms[np.isfinite(ms)]
+        if not ms.size:
+            continue
+        edges = [-math.inf, *TIMING_EDGES_MS, math.inf]
+        counts, _ = np.histogram(np.clip(ms, -1e12, 1e12), bins=np.clip(edges, -1e12, 1e12))
+        out[key] = {
+            "what": what,
+            "unit": "ms",
+            "ticks": int(ms.size),
+            "p50": float(np.percentile(ms, 50)),
+            "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max()),
+            "edges": [e if math.isfinite(e) else None for e in edges],
+            "counts": counts.tolist(),
+        }
+    return out
+
+
 def review_data(run: Run) -> dict[str, Any]:
     """Everything ``hil review`` shows, as JSON-able data."""
     topics_rows = []
@@ -138,6 +175,7 @@ def review_data(run: Run) -> dict[str, Any]:
             ],
         },
         "checks": run.checks(),
+        "timing": timing_data(run),
         "verdict": verdict,
         "log": {
             "lines": len(logs),
@@ -283,6 +321,8 @@ def render(console: Console, data: dict[str, Any]) -> None:
         console.print(ct)
     else:
         console.print("checks: none recorded (the run did not reach its end)")
+    for key, h in data["timing"].items():
+        _render_histogram(console, key, h)
     for w in data["log"]["warnings"]:
         console.print(f"log {w['t_s']:9.3f} {w['level']}: {w['message']}", markup=False, highlight=False)
     v = data["verdict"]
@@ -291,6 +331,28 @@ def render(console: Console, data: dict[str, Any]) -> None:
     else:
         vc = "green" if v.get("passed") else "red"
         console.print(f"[{vc}]verdict: {'PASS' if v.get('passed') else 'FAIL'}[/]: {v.get('reason', '')}")
+
+
+def _render_histogram(console: Console, key: str, h: dict[str, Any]) -> None:
+    """A histogram as a table of bins with bars, so one sees at once whether a unit keeps up."""
+    console.print(
+        f"{h['what']}: {h['ticks']} ticks, p50 {h['p50']:.3g} / p99 {h['p99']:.3g} / max {h['max']:.3g} "
+        f"{h['unit']}",
+        highlight=False,
+        soft_wrap=True,
+    )
+    t = Table()
+    for col in (f"{key} {h['unit']}", "ticks", ""):
+        t.add_column(col, justify="right" if col == "ticks" else "left")
+    counts = h["counts"]
+    top = max(counts) or 1
+    edges = h["edges"]
+    used = [i for i, n in enumerate(counts) if n]
+    for i in range(used[0], used[-1] + 1) if used else ():  # the empty bins outside the data: left out
+        lo, hi = edges[i], edges[i + 1]
+        label = f"< {hi:g}" if lo is None else (f">= {lo:g}" if hi is None else f"{lo:g} - {hi:g}")
+        t.add_row(label, str(counts[i]), "#" * round(40 * counts[i] / top))
+    console.print(t)
 
 
 def render_compare(console: Console, cmp: dict[str, Any]) -> None:

@@ -396,3 +396,53 @@ def test_review_fault_timeline_shows_end_counters_whole(
     [row] = [c for c in data["checks"] if c["name"] == "fault_took_effect"]
     assert row["passed"] and row["detail"].startswith("1 of 1 took effect"), row
     assert row["unit"] == "faults without effect"
+
+
+@pytest.mark.timeout(120)
+def test_review_shows_real_time_timing_histograms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """/link/timing (a real-time or serial-link run, #14): review gives answer latency and step lateness
+    as p50 / p99 / max and histograms, counted from the per-tick rows; a run without it shows none."""
+    from hil.record import Recorder, topics
+
+    rng = np.random.default_rng(14)
+    latency_us = rng.gamma(2.0, 600.0, 400)  # ~1.2 ms typical, a tail to several ms
+    lateness_us = rng.normal(50.0, 400.0, 400)  # early (< 0) and late steps
+    path = tmp_path / "rt.mcap"
+    with Recorder(path, 1_700_000_000_000_000_000) as rec:
+        rec.register_json(topics.LINK_TIMING, *topics.LINK_TOPICS[topics.LINK_TIMING])
+        for i in range(400):
+            rec.write_json(
+                topics.LINK_TIMING,
+                10_000 * (i + 1),
+                {
+                    "tick_ms": 10 * i,
+                    "step_lateness_us": float(lateness_us[i]),
+                    "answer_latency_us": None if i == 0 else float(latency_us[i]),  # first tick: none yet
+                    "tx_bytes": 0,
+                    "budget_bytes": None,
+                    "utilisation": None,
+                    "rx_bad": 0,
+                    "rx_refused": 0,
+                    "tx_over_budget": 0,
+                },
+            )
+    _, data = review_json(capsys, path)
+    lat, late = data["timing"]["answer_latency"], data["timing"]["step_lateness"]
+    assert lat["ticks"] == 399 and sum(lat["counts"]) == 399 and late["ticks"] == sum(late["counts"]) == 400
+    assert lat["p99"] == pytest.approx(np.percentile(latency_us[1:], 99) / 1e3)
+    assert lat["max"] == pytest.approx(latency_us[1:].max() / 1e3)
+    assert late["counts"][0] == int(np.sum(lateness_us < 0))  # the first bin: steps ahead of the clock
+    i = lat["edges"].index(1) - 1  # the bin [0.5, 1) ms
+    assert lat["counts"][i] == int(np.sum((latency_us[1:] >= 500) & (latency_us[1:] < 1000)))
+    capsys.readouterr()
+    cli.main(["review", str(path)])
+    text = capsys.readouterr().out
+    assert "controller answer latency" in text and "399 ticks" in text and "plant step lateness" in text
+    assert f"p99 {lat['p99']:.3g}" in text and "#" * 40 in text
+    # a recording without /link/timing (lockstep over UDP): no timing section
+    empty = tmp_path / "lockstep.mcap"
+    with Recorder(empty, 1_700_000_000_000_000_000) as rec:
+        rec.register_json(topics.TRUTH_STATE, *topics.JSON_TOPICS[topics.TRUTH_STATE])
+        rec.write_json(topics.TRUTH_STATE, 0, {"pos": [0, 0, 1]})
+    _, data = review_json(capsys, empty)
+    assert data["timing"] == {}
