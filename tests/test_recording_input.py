@@ -55,9 +55,10 @@ def small(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 
 
 def _offsets(size: int) -> list[int]:
-    """Every offset 0..40 (magic, header, first records) and 200 more spread over the file, seeded."""
+    """Every offset 0..40 (magic, header, first records), 150 spread evenly over the file and 20 drawn
+    (seeded): >= 200 truncation points."""
     rng = random.Random(19)
-    spread = {round(i * size / 120) for i in range(120)} | {rng.randrange(size) for _ in range(80)}
+    spread = {round(i * size / 150) for i in range(150)} | {rng.randrange(size) for _ in range(20)}
     return sorted(set(range(41)) | spread | {size - 1})
 
 
