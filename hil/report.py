@@ -67,7 +67,7 @@ def _section(
         f'<section id="{anchor}"><h2>{_esc(meta.get("scenario", Path(data["file"]).name))} '
         f"(seed {_esc(meta.get('seed', '?'))}) {_verdict_html(data['verdict'])}</h2>",
         f"<p><code>{_esc(data['file'])}</code><br>",
-        f'<span class="{"" if data["finished"] and data["indexed"] else "warn"}">{_esc(data["status"])}</span></p>',
+        f'<span class="{"" if data["finished"] and data["indexed"] and not data["recovered"] else "warn"}">{_esc(data["status"])}</span></p>',
     ]
     if data["verdict"] is not None:
         parts.append(f"<p>verdict: {_esc(data['verdict'].get('reason', ''))}</p>")
