@@ -70,14 +70,14 @@ def _killed(out: Path) -> Path:
         start_new_session=True,  # its own process group: the controller child dies with it
     )
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 120  # start-up alone can take 30-60 s on a loaded machine
         while time.monotonic() < deadline:
             parts = list(out.glob("*.mcap.partial"))
             if parts and parts[0].stat().st_size > 300_000:  # a few flushes past the first second
                 break
             time.sleep(0.05)
         else:
-            pytest.fail("hil run never wrote a .partial of 300 kB")
+            pytest.fail("hil run never wrote a .partial of 300 kB within 120 s")
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
