@@ -142,6 +142,7 @@ class Signals:
     axes: list[AxisSignals]
     refused: dict[str, str]
     warnings: list[str]
+    cut: str = ""  # why the run's end is not in the recording, "" when it is
 
 
 def _expected_windows(run: Run) -> list[Window] | None:
@@ -192,9 +193,9 @@ def read_signals(path: Path, source: str = "attitude") -> Signals:
             f"{path}: {meas_topic} or {topics.EXCITATION}: malformed message ({e!r})"
         ) from None
     if not sig.axes:
+        why = "; ".join(f"{a}: {w}" for a, w in sig.refused.items())
         raise IdentifyError(
-            f"{path}: no complete excitation window: "
-            + "; ".join(f"{a}: {w}" for a, w in sig.refused.items())
+            f"{path}: no complete excitation window{': ' + sig.cut if sig.cut else ''}: {why}"
         )
     return sig
 
@@ -216,13 +217,13 @@ def _signals(run: Run, meas_topic: str, source: str) -> Signals:
         windows.setdefault(int(m["window"]), []).append((t, m))
 
     ended = _ended(run)
-    cut = "" if ended else f" (the recording ends at sim t = {run.end_s:.3f} s: {_why_cut(run)})"
+    cut = "" if ended else f"the recording ends at sim t = {run.end_s:.3f} s ({_why_cut(run)})"
     expected = _expected_windows(run)
     refused: dict[str, str] = {}
     if expected is not None:
         for w in expected:
             if w.index not in windows:
-                refused[w.axis] = f"window {w.t0_s:g}-{w.t1_s + w.tail_s:g} s not in the recording{cut}"
+                refused[w.axis] = f"window {w.t0_s:g}-{w.t1_s + w.tail_s:g} s not in the recording"
     out = []
     for index, rows in sorted(windows.items()):
         axis = rows[0][1]["axis"]
@@ -234,12 +235,10 @@ def _signals(run: Run, meas_topic: str, source: str) -> Signals:
             period_s = float(np.median(np.diff([t for t, _ in rows]))) * 1e-6 if len(rows) > 1 else 0.0
             end_s = want.t1_s + want.tail_s
             if last_s < end_s - 2 * period_s - 1e-9:
-                refused[axis] = (
-                    f"window cut short: samples up to {last_s:.3f} s of {want.t0_s:g}-{end_s:g} s{cut}"
-                )
+                refused[axis] = f"window cut short: samples up to {last_s:.3f} s of {want.t0_s:g}-{end_s:g} s"
                 continue
         elif not ended and last_s >= run.end_s - 0.1:
-            refused[axis] = f"the recording ends inside this window (at {last_s:.3f} s){cut}"
+            refused[axis] = f"the recording ends inside this window (at {last_s:.3f} s)"
             continue
         k = AXES.index(axis)
         by_t = {t: m for t, m in rows if t in meas}
@@ -273,12 +272,12 @@ def _signals(run: Run, meas_topic: str, source: str) -> Signals:
             )
         )
     warnings = []
-    if not ended and out:
-        used = ", ".join(a.axis for a in out)
+    if cut and out:
         warnings.append(
-            f"{path}: the run's end is not in the recording{cut}; {used}: complete windows, fitted"
+            f"{path}: {cut}; fitted from its complete windows only: {', '.join(a.axis for a in out)}"
         )
-    return Signals(out, refused, warnings)
+    order: dict[str, int] = {a: i for i, a in enumerate(AXES)}
+    return Signals(out, dict(sorted(refused.items(), key=lambda kv: order.get(kv[0], 9))), warnings, cut)
 
 
 def _why_cut(run: Run) -> str:
@@ -656,7 +655,8 @@ def cmd_identify(args: argparse.Namespace, console: Console) -> int:
     console.print(table)
     if sig.refused:  # a partial parameter file would mix fitted and default axes: write none
         refused = "; ".join(f"{axis} refused: {why}" for axis, why in sig.refused.items())
-        err.print(f"error: {path}: {refused}; no parameters written", markup=False, highlight=False)
+        where = f"{sig.cut}: " if sig.cut else ""
+        err.print(f"error: {path}: {where}{refused}; no parameters written", markup=False, highlight=False)
         return EXIT_INPUT
     if args.out:
         out = Path(args.out)
