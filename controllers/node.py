@@ -26,6 +26,8 @@ from controllers.can_input import CanInput
 from controllers.estimator import TACTILE_TIMEOUT_S, Estimator
 from controllers.model import VehicleModel
 from hil.links import protocol
+from hil.links.link import Link, load_key, parse_url, signing_timestamp
+from hil.links.serial import open_serial
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
 
 log = logging.getLogger("hil-controller")
@@ -49,13 +51,26 @@ def make_controller(name: str, model: VehicleModel) -> Controller:
     raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
 
 
-def parse_url(url: str) -> tuple[str, int]:
-    """``udp:HOST:PORT`` (or ``udpout:``) -> (host, port)."""
-    scheme, _, rest = url.partition(":")
-    host, _, port = rest.rpartition(":")
-    if scheme not in ("udp", "udpout") or not host or not port.isdigit():
-        raise ValueError(f"--mavlink {url!r}: expected udp:HOST:PORT")
-    return host, int(port)
+def open_link(url: str, key_file: str | None = None) -> Link:
+    """The controller's end of the harness's link URL (``udp:HOST:PORT`` or ``serial:DEVICE:BAUD``),
+    signing with the key in ``key_file`` when given. ValueError (one line) when it cannot be opened."""
+    u = parse_url(url)
+    link: Link
+    if u.scheme == "udp":
+        bind = "::1" if ":" in u.host else LOOPBACK
+        link = MavlinkEndpoint(
+            protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT, (bind, 0), remote=(u.host, u.port)
+        )
+    elif u.scheme == "serial":
+        try:
+            link = open_serial(u.device, u.baud, protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT)
+        except OSError as exc:
+            raise ValueError(f"--mavlink {url}: {exc}") from None
+    else:
+        raise ValueError(f"--mavlink {url!r}: the controller takes udp:HOST:PORT or serial:DEVICE:BAUD")
+    if key_file:
+        link.set_key(load_key(key_file), signing_timestamp(), link_id=1)  # type: ignore[attr-defined]
+    return link
 
 
 class Node:
@@ -65,7 +80,7 @@ class Node:
         self,
         controller: Controller,
         estimator: Estimator,
-        link: MavlinkEndpoint,
+        link: Link,
         surface_x: float | None,
         contact_offset: float,
         can: CanInput | None = None,
@@ -190,8 +205,7 @@ def serve(args: argparse.Namespace) -> int:
     surface = cfg.get("surface")
     surface_x = float(surface["x_ned"]) if surface else None
     offset = float(cfg.get("contact_offset_m", 0.312))
-    remote = parse_url(args.mavlink)
-    link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT, (LOOPBACK, 0), remote=remote)
+    link = open_link(args.mavlink, args.signing_key)
     ctrl = make_controller(args.controller, model)
     if cfg.get("guards_ned") and args.controller.startswith("hybrid-"):
         # known obstacles: the coupled law (14) near a guard, the decoupled law elsewhere
@@ -209,7 +223,7 @@ def serve(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    log.info("controller %s on udp:%s:%d -> %s", ctrl.name, LOOPBACK, link.port, args.mavlink)
+    log.info("controller %s on %s -> %s", ctrl.name, link.describe(), args.mavlink)
     connected = False
     last_rx = time.monotonic()
     last_hb = 0.0
@@ -256,7 +270,10 @@ def main(argv: list[str] | None = None) -> int:
         return build_main(rest[1:])
     p = argparse.ArgumentParser(prog="hil-controller", description=__doc__.splitlines()[0])
     p.add_argument("--controller", default="baseline", choices=CONTROLLERS)
-    p.add_argument("--mavlink", required=True, help="the harness's endpoint, udp:127.0.0.1:PORT")
+    p.add_argument(
+        "--mavlink", required=True, help="the harness's link: udp:127.0.0.1:PORT or serial:DEVICE:BAUD"
+    )
+    p.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     p.add_argument("--config", help="the run's controller config (JSON written by the harness)")
     p.add_argument("--model", help="VehicleModel overrides (YAML), e.g. identified attitude parameters")
     p.add_argument(

@@ -1,7 +1,13 @@
-"""MAVLink 2 over UDP on loopback: one endpoint, its socket, its parser and its counters.
+"""MAVLink 2 over UDP: one endpoint, its socket, who may talk to it, and its receive budget.
 
-Each UDP datagram holds whole MAVLink frames, so the parser is reset after every datagram: garbage in one
-datagram is counted once and cannot swallow the frames of the next one.
+Each UDP datagram holds whole MAVLink frames (parsed by :class:`hil.links.mavlink.MavlinkCodec`). Which
+sources count is the endpoint's ``accept`` policy, asked once per new source address: the harness's
+plant link accepts only sockets of the controller process it started (``hil.links.peer``), or a peer fixed
+by ``--peer``, or (with a signing key) anyone whose frames carry a good signature. A datagram from any
+other source is refused before it is parsed: counted per source, never decoded, never recorded.
+
+A receive call reads a bounded number of datagrams, so a flood can never keep the caller from looking at
+its wall-clock deadline; per tick the caller may also cap the total (:meth:`MavlinkEndpoint.new_tick`).
 """
 
 from __future__ import annotations
@@ -9,168 +15,39 @@ from __future__ import annotations
 import contextlib
 import select
 import socket
-import struct
-from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
-from pymavlink.dialects.v20 import common as mavlink2
+from hil.links.mavlink import LinkStats, MavlinkCodec, Received
+
+__all__ = ["LOOPBACK", "LinkStats", "MavlinkEndpoint", "Received", "is_loopback"]
 
 LOOPBACK = "127.0.0.1"
 _MAX_DATAGRAM = 8192
-
-# -- fast path of the receive side -------------------------------------------------------------------
-# pymavlink parses byte by byte in Python (~25 us a frame). The messages of the link are decoded here
-# instead, with the same CRC-extra check and into the same pymavlink message objects (same attributes,
-# header, msgbuf, payload, crc). A datagram is taken on the fast path only when every frame in it is a
-# well-formed, unsigned MAVLink 2 frame of one of these ids with a good CRC; anything else (garbage, a
-# bad CRC, a truncated frame, another id, signing) goes through pymavlink exactly as before, so bad
-# frames are reported and counted as they always were.
-_FAST_TYPES = (
-    mavlink2.MAVLink_heartbeat_message,
-    mavlink2.MAVLink_attitude_quaternion_message,
-    mavlink2.MAVLink_highres_imu_message,
-    mavlink2.MAVLink_att_pos_mocap_message,
-    mavlink2.MAVLink_named_value_float_message,
-    mavlink2.MAVLink_set_position_target_local_ned_message,
-    mavlink2.MAVLink_system_time_message,
-    mavlink2.MAVLink_debug_float_array_message,
-    mavlink2.MAVLink_set_attitude_target_message,
-)
-_crc16 = mavlink2.mcrf4xx  # fastcrc's CRC-16/MCRF4XX, or None (then pymavlink does everything)
-_HEADER = struct.Struct("<BBBBBBBHB")
+#: datagrams one :meth:`MavlinkEndpoint.poll` call reads at most (then the caller checks its deadline)
+READ_PER_POLL = 512
+#: new source addresses checked against the accept policy per tick at most (a /proc scan each)
+CHECKS_PER_TICK = 16
 
 
-class _FastSpec:
-    """How to turn the payload of one message id into the arguments of its pymavlink class."""
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``."""
+    import ipaddress
 
-    __slots__ = ("cls", "crc_extra", "size", "unpack", "fields", "slices", "strings", "template")
-
-    def __init__(self, cls: Any) -> None:
-        self.cls = cls
-        self.crc_extra = bytes([cls.crc_extra])
-        self.size = cls.unpacker.size
-        self.unpack = cls.unpacker.unpack
-        self.fields = tuple(cls.fieldnames)
-        lengths = cls.lengths
-        # as MAVLink.decode: field i is wire position orders[i]; arrays (not char arrays) become lists
-        chars = {i for i, t in enumerate(cls.fieldtypes) if t == "char"}
-        slices: list[tuple[int, int]] = []
-        for i, order in enumerate(cls.orders):
-            tip = sum(lengths[:order])
-            n = lengths[order]
-            slices.append((tip, 0 if n == 1 or i in chars else n))
-        self.slices = tuple(slices)
-        self.strings = tuple(i for i in range(len(slices)) if i in chars)
-        probe = cls.__new__(cls)
-        mavlink2.MAVLink_message.__init__(probe, cls.id, cls.msgname)
-        probe._fieldnames = cls.fieldnames
-        probe._instance_field = cls.instance_field
-        probe._instance_offset = cls.instance_offset
-        self.template = dict(probe.__dict__)
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
-_FAST = {cls.id: _FastSpec(cls) for cls in _FAST_TYPES} if _crc16 is not None else {}
+class MavlinkEndpoint(MavlinkCodec):
+    """A MAVLink 2 endpoint on a UDP socket (bound to loopback unless told otherwise).
 
-
-def _payload_encoder(cls: Any, sample: Any) -> Any:
-    """A function msg -> payload bytes (full length, as the class's ``pack``) for ``cls``."""
-    args = []
-    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-    for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-        if types[name] == "char":
-            raw = f"_{name}_raw"
-            args.append(f"m.{raw}" if hasattr(sample, raw) else f"m.{name}")
-        elif n:
-            args.extend(f"m.{name}[{k}]" for k in range(n))
-        else:
-            args.append(f"m.{name}")
-    scope: dict[str, Any] = {"_p": cls.unpacker.pack}
-    exec(f"def enc(m):\n    return _p({', '.join(args)})\n", scope)  # noqa: S102 - generated from pymavlink's tables
-    return scope["enc"]
-
-
-_ENCODERS: dict[type, tuple[Any, bytes, int, int]] = {}
-
-
-def _fast_decode(data: bytes) -> list[Any] | None:
-    """The messages of ``data`` when all of its frames qualify for the fast path, else None."""
-    out: list[Any] = []
-    n = len(data)
-    i = 0
-    header = _HEADER.unpack_from
-    new_header = mavlink2.MAVLink_header
-    crc16 = _crc16
-    while i < n:
-        if n - i < 12:
-            return None
-        magic, mlen, incompat, compat, seq, sysid, compid, idlow, idhigh = header(data, i)
-        if magic != 0xFD or incompat != 0:
-            return None
-        end = i + 12 + mlen
-        if end > n:
-            return None
-        msg_id = idlow | (idhigh << 16)
-        spec = _FAST.get(msg_id)
-        if spec is None or mlen > spec.size:
-            return None
-        crc = data[end - 2] | (data[end - 1] << 8)
-        if crc16(spec.crc_extra, crc16(data[i + 1 : end - 2], 0xFFFF)) != crc:
-            return None
-        payload = data[i + 10 : end - 2]
-        if mlen < spec.size:
-            payload += bytes(spec.size - mlen)
-        t = spec.unpack(payload)
-        args: list[Any] = [t[tip] if k == 0 else list(t[tip : tip + k]) for tip, k in spec.slices]
-        if spec.strings:
-            # char fields: the class's own initialiser (it keeps the raw bytes and decodes the text)
-            for j in spec.strings:
-                args[j] = args[j].rstrip(b"\x00")
-            m = spec.cls(*args)
-            d = m.__dict__
-        else:
-            d = dict(spec.template)
-            d.update(zip(spec.fields, args, strict=True))
-            m = spec.cls.__new__(spec.cls)
-            m.__dict__ = d
-        msgbuf = bytearray(data[i:end])
-        d["_msgbuf"] = msgbuf
-        d["_payload"] = msgbuf[6:-2]
-        d["_crc"] = crc
-        d["_header"] = new_header(msg_id, incompat, compat, mlen, seq, sysid, compid)
-        out.append(m)
-        i = end
-    return out
-
-
-@dataclass
-class LinkStats:
-    """Counters of one endpoint. ``rx_bad`` counts frames that failed to parse (bad CRC, garbage)."""
-
-    rx_datagrams: int = 0
-    rx_bytes: int = 0
-    rx_messages: int = 0
-    rx_bad: int = 0
-    tx_messages: int = 0
-    tx_bytes: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
-
-
-@dataclass(frozen=True)
-class Received:
-    """One received frame: its bytes as they came, the decoded message (None when bad) and why not."""
-
-    data: bytes
-    msg: Any
-    error: str = ""
-
-
-class MavlinkEndpoint:
-    """A MAVLink 2 endpoint on a UDP socket bound to loopback.
-
-    ``remote`` is where frames go; when it is None, it is learned from the first datagram that parses
-    (as PX4 SITL learns its peer), so the harness can bind port 0 and hand the port to the controller.
+    ``remote`` is where frames go; when it is None, it is learned from the first accepted datagram that
+    parses (as PX4 SITL learns its peer), so the harness can bind port 0 and hand the port to the
+    controller. ``accept(addr) -> bool`` decides whether a new source counts (default: every source).
     """
 
     def __init__(
@@ -179,8 +56,11 @@ class MavlinkEndpoint:
         component: int,
         bind: tuple[str, int] = (LOOPBACK, 0),
         remote: tuple[str, int] | None = None,
+        accept: Callable[[tuple[str, int]], bool] | None = None,
     ) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        super().__init__(system, component)
+        family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind(bind)
         self.sock.setblocking(False)
@@ -188,9 +68,11 @@ class MavlinkEndpoint:
         # True: answer whoever sent the last valid datagram (a ground station that reconnects); False: the
         # first peer stays the peer (the controller link).
         self.follow_peer = False
-        self.mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
-        self.mav.robust_parsing = True
-        self.stats = LinkStats()
+        self.accept = accept
+        self._sources: dict[tuple[str, int], bool] = {}
+        self.refused_new: list[str] = []  # sources refused for the first time, for the caller to log
+        self.rx_budget: int | None = None  # datagrams still to read this tick (None: no cap)
+        self._checks_left = CHECKS_PER_TICK
         self._out: list[bytes] = []
         self._out_len = 0
 
@@ -199,36 +81,19 @@ class MavlinkEndpoint:
         """The UDP port this endpoint is bound to."""
         return int(self.sock.getsockname()[1])
 
-    def pack(self, msg: Any) -> bytes:
-        """Serialise ``msg`` with this endpoint's system/component ids and sequence number.
+    def describe(self) -> str:
+        """The link as a URL, for verdicts and logs."""
+        host, port = self.sock.getsockname()[:2]
+        return f"udp:{host}:{port}"
 
-        The bytes are those of pymavlink's ``msg.pack`` (MAVLink 2, trailing zeros of the payload
-        stripped, CRC with CRC-extra), built without its per-message header and CRC objects; unlike
-        pymavlink, ``msg``'s own ``_header``/``_msgbuf`` are left as they were (nothing reads them).
-        """
-        mav = self.mav
-        cls = type(msg)
-        enc = _ENCODERS.get(cls)
-        if enc is None and _crc16 is not None and cls.id in _FAST:
-            enc = _ENCODERS[cls] = (
-                _payload_encoder(cls, msg),
-                bytes([cls.crc_extra]),
-                cls.id & 0xFFFF,
-                cls.id >> 16,
-            )
-        if enc is None or mav.signing.sign_outgoing:
-            buf: bytes = msg.pack(mav)
-        else:
-            payload_of, extra, id_low, id_high = enc
-            payload = payload_of(msg).rstrip(b"\x00") or b"\x00"
-            head = _HEADER.pack(
-                253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, id_low, id_high
-            )
-            body = head + payload
-            crc = _crc16(extra, _crc16(body[1:], 0xFFFF))
-            buf = body + bytes((crc & 0xFF, crc >> 8))
-        mav.seq = (mav.seq + 1) % 256
-        return buf
+    def peer(self) -> str:
+        """Who is on the other end, for verdicts and logs."""
+        return "none yet" if self.remote is None else f"udp:{self.remote[0]}:{self.remote[1]}"
+
+    def new_tick(self, rx_budget: int | None) -> None:
+        """Start a tick: at most ``rx_budget`` datagrams are read until the next call (None: no cap)."""
+        self.rx_budget = rx_budget
+        self._checks_left = CHECKS_PER_TICK
 
     def queue(self, msg: Any) -> bytes:
         """Pack ``msg`` and queue it for the next :meth:`flush`; returns the bytes."""
@@ -270,60 +135,77 @@ class MavlinkEndpoint:
         with contextlib.suppress(OSError):
             self.sock.sendto(data, self.remote)
 
+    def _accepted(self, addr: tuple[str, int]) -> bool:
+        known = self._sources.get(addr)
+        if known is not None:
+            return known
+        if self.accept is None:
+            self._sources[addr] = True
+            return True
+        if self._checks_left <= 0:
+            return False  # not decided this tick; looked at again on a later one
+        self._checks_left -= 1
+        ok = bool(self.accept(addr))
+        if len(self._sources) < 65536:
+            self._sources[addr] = ok
+        return ok
+
+    def _refuse(self, addr: tuple[str, int]) -> None:
+        key = f"{addr[0]}:{addr[1]}"
+        s = self.stats
+        s.rx_refused += 1
+        n = s.refused_by_source.get(key)
+        if n is None:
+            if len(s.refused_by_source) >= 1000:
+                key = "others"
+                n = s.refused_by_source.get(key, 0)
+            else:
+                self.refused_new.append(key)
+                n = 0
+        s.refused_by_source[key] = n + 1
+
     def poll(self, timeout_s: float = 0.0) -> list[Received]:
-        """Everything that has arrived, waiting up to ``timeout_s`` (wall clock) for the first datagram."""
+        """What has arrived from accepted sources, waiting up to ``timeout_s`` (wall clock) for the first
+        datagram; reads at most :data:`READ_PER_POLL` datagrams (and what is left of the tick's budget)."""
         out: list[Received] = []
+        if self.rx_budget is not None and self.rx_budget <= 0:
+            if timeout_s > 0:
+                select.select([], [], [], timeout_s)  # the caller's deadline still passes
+            return out
         if timeout_s > 0:
             ready, _, _ = select.select([self.sock], [], [], timeout_s)
             if not ready:
                 return out
-        while True:
+        n = READ_PER_POLL if self.rx_budget is None else min(READ_PER_POLL, self.rx_budget)
+        read = 0
+        while read < n:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break
+            read += 1
+            src = (addr[0], addr[1])
             self.stats.rx_datagrams += 1
             self.stats.rx_bytes += len(data)
-            frames = self._parse(data)
+            if not self._accepted(src):
+                self._refuse(src)
+                continue
+            unsigned = self.stats.rx_unsigned
+            frames = self.parse(data)
+            if self.stats.rx_unsigned > unsigned:
+                # unsigned or wrongly signed: refused like a stranger (counted, never recorded)
+                self._refuse(src)
+                frames = [f for f in frames if f.error != "Invalid signature"]
             if (self.remote is None or self.follow_peer) and any(f.msg is not None for f in frames):
-                self.remote = (addr[0], addr[1])
+                self.remote = src
             out.extend(frames)
+        if self.rx_budget is not None:
+            self.rx_budget -= read
+            if self.rx_budget <= 0:
+                self.stats.rx_over_budget += 1
         return out
-
-    def _parse(self, data: bytes) -> list[Received]:
-        fast = _fast_decode(data)
-        if fast is not None:
-            self.stats.rx_messages += len(fast)
-            return [Received(bytes(m._msgbuf), m) for m in fast]
-        out: list[Received] = []
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception as exc:  # pymavlink raises on some malformed frames even when robust
-            msgs = []
-            out.append(Received(data, None, f"parse error: {exc}"))
-        for m in msgs:
-            if isinstance(m, mavlink2.MAVLink_bad_data):
-                out.append(Received(bytes(m.data), None, str(getattr(m, "reason", "bad data"))))
-            else:
-                out.append(Received(bytes(m.get_msgbuf()), m))
-        leftover = len(self.mav.buf) - self.mav.buf_index
-        if leftover > 0:
-            out.append(Received(bytes(self.mav.buf[self.mav.buf_index :]), None, "truncated frame"))
-        self._reset_parser()
-        for f in out:
-            if f.msg is None:
-                self.stats.rx_bad += 1
-            else:
-                self.stats.rx_messages += 1
-        return out
-
-    def _reset_parser(self) -> None:
-        self.mav.buf = bytearray()
-        self.mav.buf_index = 0
-        self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        self.mav.have_prefix_error = False
 
     def close(self) -> None:
         self.sock.close()

@@ -1,0 +1,80 @@
+"""Which process owns a UDP source address: the check that only the unit under test drives the plant.
+
+Linux only: the source port's socket inode comes from ``/proc/net/udp`` (``udp6``), and the socket is the
+controller's when one of the fds of the controller process or one of its descendants (``/proc/PID/fd``)
+points at that inode. Elsewhere the check cannot be made and says so (``None``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["process_tree", "socket_inodes", "udp_port_owned_by"]
+
+
+def _udp_inodes(port: int) -> set[str]:
+    inodes: set[str] = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if len(cols) < 10:
+                continue
+            local = cols[1]
+            if int(local.rsplit(":", 1)[1], 16) == port:
+                inodes.add(cols[9])
+    return inodes
+
+
+def process_tree(pid: int) -> set[int]:
+    """``pid`` and all of its descendants (from each process's parent in /proc/*/stat)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = Path(entry.path, "stat").read_text()
+        except OSError:
+            continue
+        # the command name may hold spaces and parentheses: the fields after the last ')' are fixed
+        fields = stat.rsplit(")", 1)[-1].split()
+        if len(fields) > 1:
+            children.setdefault(int(fields[1]), []).append(int(entry.name))
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        if p not in out:
+            out.add(p)
+            todo.extend(children.get(p, ()))
+    return out
+
+
+def socket_inodes(pid: int) -> set[str]:
+    """The socket inodes of ``pid``'s open fds."""
+    out: set[str] = set()
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return out
+    for fd in fds:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            out.add(target[8:-1])
+    return out
+
+
+def udp_port_owned_by(port: int, pid: int) -> bool | None:
+    """True when local UDP ``port`` is a socket of ``pid`` or a descendant; None when /proc cannot tell."""
+    if not os.path.exists("/proc/net/udp"):
+        return None
+    inodes = _udp_inodes(port)
+    if not inodes:
+        return False
+    return any(inodes & socket_inodes(p) for p in process_tree(pid))
