@@ -36,6 +36,10 @@ class Trace:
     ink: list[np.ndarray] = field(default_factory=list)  # pen tip (world) at samples with front-pad contact
     ink_t: list[float] = field(default_factory=list)
     deadline_misses: int = 0
+    # the link's timing per tick (hil.runner): wall s; utilisation of the serial byte budget (0..1)
+    answer_latency_s: list[float] = field(default_factory=list)
+    step_lateness_s: list[float] = field(default_factory=list)
+    link_utilisation: list[float] = field(default_factory=list)
     faults: Any = None  # faults.engine.FaultEvidence when the run has a fault engine
     path: np.ndarray | None = None  # the mission's in-contact reference path (K x 3, world)
     path_t0: float | None = None  # sim time (s) at which the path starts

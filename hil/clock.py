@@ -54,6 +54,10 @@ class Clock:
             elif ahead < -0.005:
                 self.stats.overruns += 1
 
+    def lateness_s(self) -> float:
+        """Real time: how far the current step starts behind its wall-clock slot (s, < 0 when early)."""
+        return time.monotonic() - (self._wall0 + self.t_us * 1e-6)
+
     def miss(self) -> None:
         """Count a tick answered late or not at all."""
         self.stats.misses += 1

@@ -43,7 +43,10 @@ from hil.excitation import ExcitationHook
 from hil.gcs import GroundStation
 from hil.links import protocol
 from hil.links.frames import world_to_ned
-from hil.links.udp import LOOPBACK, MavlinkEndpoint, Received
+from hil.links.link import LinkUrl, load_key, parse_url, signing_timestamp
+from hil.links.peer import udp_port_owned_by
+from hil.links.serial import SerialLink, budget_per_tick, open_pty, open_serial
+from hil.links.udp import MavlinkEndpoint, Received, is_loopback
 from hil.mission import Mission
 from hil.plant import (
     CONTACT_OFFSET_M,
@@ -64,6 +67,12 @@ from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, peri
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
 BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
+EXTERNAL = "external"  # --controller external: no process is started, the unit is on the link
+#: datagrams the plant reads per control tick at most: genuine traffic is a handful, so a flood spends it
+#: and the tick's answer deadline (wall time) then ends the run as "link flooded"
+RX_BUDGET_PER_TICK = 4096
+#: refused or unread datagrams within one tick's wait that make a missed answer "link flooded"
+FLOOD_DATAGRAMS = 1000
 
 
 class RunInterrupted(Exception):
@@ -139,6 +148,38 @@ def controller_command(
     return argv
 
 
+def _link_options(
+    url: str, key_file: str | Path | None, peer: str | None, external: bool
+) -> tuple[LinkUrl, bytes | None, tuple[str, int] | None]:
+    """The plant's link URL, signing key and fixed peer; ScenarioError (one line) for what cannot be run.
+
+    A link that leaves the host needs a key: without one, anyone on that network could send setpoints.
+    An external unit on UDP needs a key or a fixed ``--peer``: otherwise the first stranger to send a
+    HEARTBEAT would become the unit under test.
+    """
+    try:
+        u = parse_url(url)
+        key = None if key_file is None else load_key(key_file)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    if u.scheme == "udp" and not is_loopback(u.host) and key is None:
+        raise ScenarioError(
+            f"link {u}: {u.host} is not a loopback address; a link that leaves the host needs --signing-key"
+        )
+    fixed = None
+    if peer is not None:
+        host, _, port = peer.rpartition(":")
+        if not host or not port.isdigit() or int(port) > 65535:
+            raise ScenarioError(f"--peer {peer!r}: expected HOST:PORT")
+        fixed = (host.strip("[]"), int(port))
+    if external and u.scheme == "udp" and key is None and fixed is None:
+        raise ScenarioError(
+            f"--controller external on {u}: give --signing-key or --peer HOST:PORT "
+            "(otherwise any process that sends a HEARTBEAT first becomes the unit under test)"
+        )
+    return u, key, fixed
+
+
 def _vehicle(sc: Scenario) -> VehicleParams:
     v = sc.vehicle
     base = VehicleParams()
@@ -183,12 +224,19 @@ class Runner:
         on_start: Callable[[StartInfo], None] | None = None,
         gcs_port: int | None = None,
         gcs_wait_s: float | None = None,
+        link: str | None = None,
+        signing_key: str | Path | None = None,
+        peer: str | None = None,
     ) -> None:
         self.sc = scenario
         self.seed = scenario.seed if seed is None else seed
         self.mode = clock_mode or scenario.clock.mode
         self.lockstep = self.mode == "lockstep"
         self.controller_spec = controller if controller is not None else scenario.controller
+        self.external = self.controller_spec == EXTERNAL
+        self.link_url, self.key, self.peer_addr = _link_options(
+            link or scenario.links.mavlink, signing_key, peer, self.external
+        )
         self.scenario_path = scenario_path
         self.out_dir = Path(out_dir)
         self.on_progress = on_progress
@@ -222,7 +270,7 @@ class Runner:
         self.loop_wall_s = 0.0
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
-        self.link: MavlinkEndpoint | None = None
+        self.link: MavlinkEndpoint | SerialLink | None = None
         self.rec: Recorder | None = None
         # Hooks for the fault layer: each may return a changed frame or None (suppressed).
         self.frame_filters: list[Callable[[SensorFrame], SensorFrame | None]] = []
@@ -231,6 +279,7 @@ class Runner:
         if scenario.excitation is not None:
             self.step_hooks.append(ExcitationHook(scenario.excitation))
         self.controller_model = self._controller_model()
+        self.key_file = None if signing_key is None else Path(signing_key)
         # More hooks for faults and the ground station: while lockstep waits for the controller, on each
         # frame received from it, and once the run is over (before the checks).
         self.wait_hooks: list[Callable[[Runner], None]] = []
@@ -242,6 +291,47 @@ class Runner:
         self.gcs = None if port is None else GroundStation(self, port, wait, g.max_rtf)
         self.faults = FaultEngine(self)
         self.can = CanBridge(self)  # routed channels over CAN, /bus/can/*, CAN faults (hil.can_bridge)
+        self.tick_budget: int | None = None
+        if self.link_url.scheme in ("serial", "pty"):
+            need = self.tick_bytes()
+            self.tick_budget = budget_per_tick(self.link_url.baud, self.ctrl_period_us)
+            if need > self.tick_budget:
+                raise ScenarioError(
+                    f"link {self.link_url}: one control tick ({self.ctrl_period_us / 1000:g} ms) needs up to "
+                    f"{need} bytes, the baud rate carries {self.tick_budget} (8N1); raise the baud rate or "
+                    "route channels over CAN (links.route)"
+                )
+        self._tick_sent_wall: dict[int, float] = {}
+        self._latency_s: float | None = None
+        self._unwanted_at_tick = 0
+
+    def tick_bytes(self) -> int:
+        """Bytes the plant may write in one control tick on its MAVLink link: each frame at its full length
+        (no trailing zeros stripped), every MAVLink-routed channel at its rate, the reference, the tick
+        marker and a HEARTBEAT."""
+        sig = 13 if self.key is not None else 0
+        r = self.sc.rates
+        per = self.ctrl_period_us
+
+        def size(cls: Any) -> int:
+            return 12 + int(cls.unpacker.size) + sig
+
+        def count(hz: float) -> int:
+            return -(-per // period_us(hz))
+
+        m = protocol.mavlink2
+        on_can = set(self.sc.links.can_channels())
+        n = size(m.MAVLink_set_position_target_local_ned_message) + size(m.MAVLink_system_time_message)
+        n += size(m.MAVLink_heartbeat_message)
+        for ch, hz, cls, k in (
+            ("attitude", r.attitude_hz, m.MAVLink_attitude_quaternion_message, 1),
+            ("imu", r.imu_hz, m.MAVLink_highres_imu_message, 1),
+            ("mocap", r.mocap_hz, m.MAVLink_att_pos_mocap_message, 1),
+            ("tactile", r.tactile_hz, m.MAVLink_named_value_float_message, 2),
+        ):
+            if ch not in on_can:
+                n += count(hz) * k * size(cls)
+        return n
 
     def _controller_model(self) -> Path | None:
         """The scenario's ``controller_model`` file, relative to the scenario file; ScenarioError if missing."""
@@ -351,6 +441,8 @@ class Runner:
     def _handle(self, frames: list[Received], tick_ms: int) -> bool:
         """Record what arrived; queue the setpoint answering ``tick_ms``. True when it came."""
         answered = False
+        if self.link is not None and self.link.refused_new:
+            self._log_refused()
         for f in frames:
             self._record_raw("ctrl->plant", f.data, f.msg, f.error)
             for rx in self.rx_hooks:
@@ -381,6 +473,10 @@ class Runner:
                         "thrust_n": sp.thrust_n,
                     },
                 )
+                sent = self._tick_sent_wall.pop(sp.t_ms, None)
+                if sent is not None:
+                    self._latency_s = time.monotonic() - sent
+                    self.trace.answer_latency_s.append(self._latency_s)
                 answered = answered or sp.t_ms == tick_ms
                 self._answered_ms = max(self._answered_ms, sp.t_ms)
                 self._answer_wall = time.monotonic()
@@ -390,7 +486,8 @@ class Runner:
         return answered
 
     def _controller_alive(self) -> str | None:
-        assert self.proc is not None
+        if self.proc is None:
+            return None  # an external unit: nothing to watch but the link
         code = self.proc.poll()
         if code is None:
             return None
@@ -485,6 +582,9 @@ class Runner:
             )
         )
         self.send(protocol.tick(t_us, t0_wall_us))
+        if len(self._tick_sent_wall) > 64:
+            self._tick_sent_wall.clear()  # ticks never answered (real time)
+        self._tick_sent_wall[t_us // 1000] = time.monotonic()
 
     def _connect(self, clock: Clock) -> str | None:
         """Wait for the controller's first HEARTBEAT; an error string when it never comes."""
@@ -494,10 +594,19 @@ class Runner:
             err = self._controller_alive()
             if err:
                 return err
-            for f in self.link.poll(0.05):
+            frames = self.link.poll(0.05)
+            self._log_refused()
+            for f in frames:
                 if f.msg is not None and f.msg.get_type() == "HEARTBEAT":
                     self._record_raw("ctrl->plant", f.data, f.msg)
+                    if self.external:
+                        self.log("info", f"unit under test: HEARTBEAT from {self.link.peer()}")
                     return None
+        if self.external:
+            return (
+                f"unit unresponsive: no HEARTBEAT on {self.link.describe()} within "
+                f"{self.sc.clock.startup_timeout_s:g} s of start"
+            )
         return f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start"
 
     def run(self) -> RunResult:
@@ -529,9 +638,14 @@ class Runner:
                 }
             )
         )
-        self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
-        url = f"udp:{LOOPBACK}:{self.link.port}"
-        argv = controller_command(self.controller_spec, url, cfg_path, self.controller_model)
+        self.link, url = self._open_link()
+        argv = (
+            []
+            if self.external
+            else controller_command(self.controller_spec, url, cfg_path, self.controller_model)
+        )
+        if self.key_file is not None and self.controller_spec in BUILTIN_CONTROLLERS:
+            argv += ["--signing-key", str(self.key_file)]
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -548,7 +662,9 @@ class Runner:
         try:
             with open(log_path, "wb") as logf:
                 env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
-                self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
+                if not self.external:
+                    self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
+                pid = self.proc.pid if self.proc is not None else -1
                 rec.add_metadata(
                     "run",
                     {
@@ -556,10 +672,12 @@ class Runner:
                         "scenario_file": str(self.scenario_path or ""),
                         "seed": str(self.seed),
                         "clock": self.mode,
-                        "controller_command": shlex.join(argv),
-                        "controller_pid": str(self.proc.pid),
+                        "controller_command": shlex.join(argv) if argv else EXTERNAL,
+                        "controller_pid": str(pid),
                         "harness_pid": str(os.getpid()),
-                        "plant_port": str(self.link.port),
+                        "plant_port": str(getattr(self.link, "port", "")),
+                        "link": self.link.describe(),
+                        "signing": "on" if self.key is not None else "off",
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
@@ -572,15 +690,18 @@ class Runner:
                 rec.add_attachment("model.xml", "application/xml", model_xml(self.world).encode())
                 record_scene(rec, self.sc, self.mission)  # /scene/*, Foxglove layout (hil.scene)
                 self.plant.reset(np.array(self.sc.start.pos), math.radians(self.sc.start.yaw_deg))
-                self.log("info", f"controller: {shlex.join(argv)} (pid {self.proc.pid})")
+                if self.external:
+                    self.log("info", f"external unit under test on {self.link.describe()}")
+                else:
+                    self.log("info", f"controller: {shlex.join(argv)} (pid {pid}) on {self.link.describe()}")
                 run_error = self._connect(clock)
                 if run_error is None:
                     if self.on_start is not None:
                         self.on_start(
                             StartInfo(
-                                self.link.port,
-                                self.link.remote,
-                                self.proc.pid,
+                                int(getattr(self.link, "port", 0)),
+                                self.link.remote if isinstance(self.link, MavlinkEndpoint) else None,
+                                pid,
                                 path,
                                 self.gcs.port if self.gcs else None,
                             )
@@ -594,9 +715,16 @@ class Runner:
             self._stop_controller()
             for hook in self.end_hooks:
                 hook(self)
+            self._record_histograms()
         self.trace.deadline_misses = clock.stats.misses
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
+        if self.external:
+            v = Verdict(
+                v.passed,
+                f"{v.reason} (unit under test: {self.link.peer()} on {self.link.describe()})",
+                v.checks,
+            )
         final = self._finish(rec, v)
         self.link.close()
         return RunResult(
@@ -610,6 +738,57 @@ class Runner:
             self.link.stats.as_dict(),
             self.loop_wall_s,
         )
+
+    def _open_link(self) -> tuple[MavlinkEndpoint | SerialLink, str]:
+        """The plant's end of the link, and the URL the controller gets for the other end."""
+        u = self.link_url
+        sysid, comp = protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT
+        link: MavlinkEndpoint | SerialLink
+        if u.scheme == "udp":
+            try:
+                link = MavlinkEndpoint(
+                    sysid, comp, (u.host, u.port), remote=self.peer_addr, accept=self._accept
+                )
+            except OSError as exc:
+                raise ScenarioError(f"link {u}: cannot bind ({exc.strerror or exc})") from None
+            host, port = link.sock.getsockname()[:2]
+            url = f"udp:{host}:{port}"
+        elif u.scheme == "pty":
+            link, device = open_pty(u.baud, sysid, comp)
+            url = f"serial:{device}:{u.baud}"
+        else:
+            try:
+                link = open_serial(u.device, u.baud, sysid, comp)
+            except OSError as exc:
+                raise ScenarioError(f"link {u}: cannot open ({exc})") from None
+            url = str(u)
+        if self.key is not None:
+            link.set_key(self.key, signing_timestamp())
+        return link, url
+
+    def _accept(self, addr: tuple[str, int]) -> bool:
+        """Whether datagrams from ``addr`` count: only the unit under test drives the plant."""
+        if self.peer_addr is not None:
+            return addr == self.peer_addr
+        if self.external:
+            return (
+                True  # with a key: the signature decides (an external unit on UDP always has one or a peer)
+            )
+        if self.proc is None or not is_loopback(addr[0]):
+            return False
+        owned = udp_port_owned_by(addr[1], self.proc.pid)
+        return True if owned is None else owned  # no /proc (not Linux): the first peer, as before
+
+    def _log_refused(self) -> None:
+        link = self.link
+        assert link is not None
+        while link.refused_new:
+            src = link.refused_new.pop(0)
+            why = "unsigned or wrongly signed" if self.key is not None else "not the unit under test's socket"
+            self.log(
+                "warning",
+                f"link: refusing frames from {src} ({why}); counted in link_stats.refused_by_source",
+            )
 
     def _loop(self, clock: Clock, t0_wall_us: int) -> str | None:
         assert self.link is not None
@@ -629,6 +808,8 @@ class Runner:
         while plant.t_us < end_us:
             t = plant.t_us
             clock.t_us = t
+            if t % self.ctrl_period_us == 0:
+                self._new_tick(t, clock)
             while self._pending and self._pending[0][0] <= t:
                 _, sp = self._pending.pop(0)
                 plant.set_command(sp.roll, sp.pitch, sp.yaw, sp.thrust_n)
@@ -656,6 +837,9 @@ class Runner:
                     if self._answered_ms < (t - self.ctrl_period_us) // 1000:
                         clock.miss()
                     if time.monotonic() - self._answer_wall > self.sc.clock.deadline_s:
+                        flooded = self._flooded(t)
+                        if flooded:
+                            return flooded
                         return (
                             f"controller unresponsive: no setpoint for {self.sc.clock.deadline_s:g} s "
                             f"of wall time at t={t / 1e6:.3f} s"
@@ -678,6 +862,9 @@ class Runner:
                 if err:
                     return err[0]
                 if not answered:
+                    flooded = self._flooded(t)
+                    if flooded:
+                        return flooded
                     return (
                         f"controller unresponsive: no answer to the tick at t={t / 1e6:.3f} s "
                         f"within {self.sc.clock.deadline_s:g} s"
@@ -685,12 +872,112 @@ class Runner:
             elif not clock.lockstep:
                 self.link.flush()
                 self._handle(self.link.poll(0.0), -1)
+                if self.link.refused_new:
+                    self._log_refused()
             plant.step()
             clock.advance()
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
                 self.on_progress(plant.t_us / 1e6, self.sc.duration_s)
         return None
+
+    def _new_tick(self, t: int, clock: Clock) -> None:
+        """A control tick starts: write the last one's timing, renew the link's budgets."""
+        link = self.link
+        assert link is not None and self.rec is not None
+        if (not self.lockstep or isinstance(link, SerialLink)) and t > 0:
+            self._record_timing(t, clock)
+        if isinstance(link, SerialLink):
+            link.new_tick(byte_budget=self.tick_budget)
+        else:
+            link.new_tick(RX_BUDGET_PER_TICK)
+        self._unwanted_at_tick = link.stats.rx_refused + link.stats.rx_over_budget
+
+    def _record_timing(self, t: int, clock: Clock) -> None:
+        link = self.link
+        assert link is not None and self.rec is not None
+        if topics.LINK_TIMING not in self._decoded:
+            self._decoded.add(topics.LINK_TIMING)
+            self.rec.register_json(topics.LINK_TIMING, *topics.LINK_TOPICS[topics.LINK_TIMING])
+        late = None
+        if not self.lockstep:
+            late = clock.lateness_s()
+            self.trace.step_lateness_s.append(late)
+        used, budget = (link.tick_bytes, link.budget) if isinstance(link, SerialLink) else (0, None)
+        util = used / budget if budget else None
+        if util is not None:
+            self.trace.link_utilisation.append(util)
+        st = link.stats
+        self.rec.write_json(
+            topics.LINK_TIMING,
+            t,
+            {
+                "tick_ms": (t - self.ctrl_period_us) // 1000,
+                "step_lateness_us": None if late is None else late * 1e6,
+                "answer_latency_us": None if self._latency_s is None else self._latency_s * 1e6,
+                "tx_bytes": used,
+                "budget_bytes": budget,
+                "utilisation": util,
+                "rx_bad": st.rx_bad,
+                "rx_refused": st.rx_refused,
+                "tx_over_budget": st.tx_over_budget,
+            },
+        )
+        self._latency_s = None
+
+    def _record_histograms(self) -> None:
+        """One /link/histogram message: answer latency, step lateness (ms) and utilisation of the run."""
+        assert self.rec is not None and self.link is not None
+        tr = self.trace
+        if not (tr.answer_latency_s or tr.step_lateness_s or tr.link_utilisation):
+            return
+        if (
+            topics.LINK_TIMING not in self._decoded
+            and self.lockstep
+            and not isinstance(self.link, SerialLink)
+        ):
+            return  # a lockstep UDP run records no link timing (its recording stays as it always was)
+        self.rec.register_json(topics.LINK_HISTOGRAM, *topics.LINK_TOPICS[topics.LINK_HISTOGRAM])
+        ms_edges = [0.0, 0.25, 0.5, 1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, math.inf]
+
+        def hist(values: list[float], edges: list[float], scale: float, unit: str) -> dict[str, Any]:
+            v = np.asarray(values, float) * scale
+            lo = [-math.inf, *edges]
+            counts, _ = np.histogram(np.clip(v, -1e12, 1e12), bins=np.clip(np.array(lo), -1e12, 1e12))
+            return {
+                "unit": unit,
+                "edges": [e if math.isfinite(e) else None for e in lo],
+                "counts": counts.tolist(),
+            }
+
+        self.rec.write_json(
+            topics.LINK_HISTOGRAM,
+            self.plant.t_us,
+            {
+                "answer_latency": hist(tr.answer_latency_s, ms_edges, 1e3, "ms"),
+                "step_lateness": hist(tr.step_lateness_s, ms_edges, 1e3, "ms"),
+                "utilisation": hist(
+                    tr.link_utilisation, [0.1 * i for i in range(1, 11)] + [math.inf], 1.0, "1"
+                ),
+                "link": self.link.describe(),
+            },
+        )
+
+    def _flooded(self, t: int) -> str | None:
+        """The verdict when datagrams that are not the unit's drowned the tick's answer, else None."""
+        link = self.link
+        assert link is not None
+        st = link.stats
+        extra = st.rx_refused + st.rx_over_budget - self._unwanted_at_tick
+        spent = isinstance(link, MavlinkEndpoint) and link.rx_budget is not None and link.rx_budget <= 0
+        if extra < FLOOD_DATAGRAMS and not spent:
+            return None
+        return (
+            f"link flooded: {st.rx_refused} datagrams refused from {len(st.refused_by_source)} sources, "
+            f"receive budget ({RX_BUDGET_PER_TICK} datagrams a tick) {'spent' if spent else 'not spent'}, "
+            f"no answer to the tick at t={t / 1e6:.3f} s within {self.sc.clock.deadline_s:g} s "
+            f"(link {link.describe()})"
+        )
 
     def _stop_controller(self) -> None:
         p = self.proc

@@ -179,3 +179,41 @@ def can_topic(msg_name: str) -> str:
 def can_schema(msg_name: str) -> tuple[str, dict[str, Any]]:
     """Schema of a decoded CAN frame: the DBC signals (SI units, NED/FRD; see aerial_hil.dbc) and direction."""
     return f"hil.can.{msg_name}", _obj({"direction": _STR}, f"CAN {msg_name}, decoded with aerial_hil.dbc")
+
+
+# Link timing and load (hil.runner): registered only by runs that write them (real time, serial links).
+LINK_TIMING = "/link/timing"
+LINK_HISTOGRAM = "/link/histogram"
+_HIST = _obj(
+    {"unit": _STR, "edges": {"type": "array", "items": _NUM}, "counts": {"type": "array", "items": _INT}},
+    "histogram",
+)
+LINK_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
+    LINK_TIMING: (
+        "hil.LinkTiming",
+        _obj(
+            {
+                "tick_ms": _INT,
+                "step_lateness_us": {"type": ["number", "null"]},
+                "answer_latency_us": {"type": ["number", "null"]},
+                "tx_bytes": _INT,
+                "budget_bytes": {"type": ["integer", "null"]},
+                "utilisation": {"type": ["number", "null"]},
+                "rx_bad": _INT,
+                "rx_refused": _INT,
+                "tx_over_budget": _INT,
+            },
+            "One control tick of the plant's link, written at the next tick: step_lateness_us = the plant "
+            "step's lateness against the wall clock (real time), answer_latency_us = wall time from the tick "
+            "marker to the setpoint answering it, tx_bytes / budget_bytes = the plant's bytes this tick "
+            "against the baud rate's budget (serial), counters cumulative",
+        ),
+    ),
+    LINK_HISTOGRAM: (
+        "hil.LinkHistogram",
+        _obj(
+            {"answer_latency": _HIST, "step_lateness": _HIST, "utilisation": _HIST, "link": _STR},
+            "Histograms of the run's /link/timing, written once at its end",
+        ),
+    ),
+}

@@ -77,6 +77,9 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             gcs_port=args.gcs_port,
             gcs_wait_s=args.gcs_wait,
             on_start=_announce_gcs,
+            link=args.link,
+            signing_key=args.signing_key,
+            peer=args.peer,
         )
 
 
@@ -90,7 +93,14 @@ def _announce_gcs(info: StartInfo) -> None:
 
 def _passthrough(args: argparse.Namespace) -> list[str]:
     out = ["--out", args.out]
-    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
+    for flag, value in (
+        ("--seed", args.seed),
+        ("--clock", args.clock),
+        ("--controller", args.controller),
+        ("--link", args.link),
+        ("--signing-key", args.signing_key),
+        ("--peer", args.peer),
+    ):
         if value is not None:
             out += [flag, str(value)]
     return out
@@ -154,7 +164,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--seed", type=int, help="override the scenario's seed")
     r.add_argument("--clock", choices=("lockstep", "realtime"))
     r.add_argument(
-        "--controller", help="built-in name (baseline, hybrid-online, hybrid-explicit) or a command line"
+        "--controller",
+        help="built-in name (baseline, hybrid-online, hybrid-explicit), a command line, or external "
+        "(no process: the unit under test is on the link)",
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
@@ -169,6 +181,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--gcs-wait",
         type=float,
         help="hold sim time 0 up to this many wall seconds for a ground station to connect",
+    )
+    r.add_argument(
+        "--link",
+        help="the plant's MAVLink link: udp:HOST:PORT (default udp:127.0.0.1:0), serial:DEVICE:BAUD, pty:BAUD",
+    )
+    r.add_argument(
+        "--signing-key",
+        help="MAVLink 2 signing key file (64 hex digits or a passphrase): frames not signed with it are refused",
+    )
+    r.add_argument(
+        "--peer", help="with --controller external on UDP: the unit's HOST:PORT, the only source accepted"
     )
     r.add_argument("--junit", help="write a JUnit XML report here")
     r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")

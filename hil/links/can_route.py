@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from faults.can import CanFaultCfg
 from hil.links.can import DEFAULT_GROUP, check_group
+from hil.links.link import parse_url
 
 CHANNELS = ("attitude", "imu", "mocap", "tactile")
 #: Tactile older than this (sim s) is "contact unknown", which the node treats as no contact.
@@ -73,10 +74,18 @@ class CanBusCfg(_Model):
 
 
 class LinksCfg(_Model):
-    """Per-channel routing and the CAN bus."""
+    """The plant's MAVLink link URL (``hil.links.link``; ``hil run --link`` overrides it), per-channel
+    routing and the CAN bus."""
 
+    mavlink: str = "udp:127.0.0.1:0"
     route: RouteCfg = RouteCfg()
     can: CanBusCfg = CanBusCfg()
+
+    @field_validator("mavlink")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        parse_url(v)
+        return v
 
     def can_channels(self) -> tuple[str, ...]:
         """Sensor channels routed over CAN."""
