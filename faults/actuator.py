@@ -7,12 +7,7 @@ Counter ``thrust_removed_ns``: the thrust impulse taken away (N s), summed over 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-from faults.base import Fault
-
-if TYPE_CHECKING:
-    from hil.runner import Runner
+from faults.base import Fault, RunView
 
 
 class ThrustLoss(Fault):
@@ -23,13 +18,13 @@ class ThrustLoss(Fault):
         """Index of the rotor (0-3)."""
         return int(self.spec.target.removeprefix("rotor"))
 
-    def on_start(self, runner: Runner, t_us: int) -> None:
+    def on_start(self, runner: RunView, t_us: int) -> None:
         runner.plant.rotor_efficiency[self.rotor] = 1.0 - self.params.fraction
 
-    def on_stop(self, runner: Runner, t_us: int) -> None:
+    def on_stop(self, runner: RunView, t_us: int) -> None:
         runner.plant.rotor_efficiency[self.rotor] = 1.0
 
-    def step(self, runner: Runner, t_us: int) -> None:
+    def step(self, runner: RunView, t_us: int) -> None:
         # The lag state before efficiency is what the rotor would have delivered.
         intended = float(runner.plant._rotor[self.rotor])  # noqa: SLF001 - the plant's rotor state
         self.count("thrust_removed_ns", intended * self.params.fraction * runner.dt_us * 1e-6)

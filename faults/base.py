@@ -8,15 +8,51 @@ are the evidence that a fault took effect (frames suppressed, bytes altered, thr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from faults.spec import FaultSpec, target_kind
 
 if TYPE_CHECKING:
-    from hil.runner import Runner
-    from hil.sensors import SensorFrame
+    from hil.links.channels import SensorFrame
+
+
+class LinkView(Protocol):
+    """The part of the plant's MAVLink link a fault may use: raw bytes out."""
+
+    def send_bytes(self, buf: bytes) -> bool: ...
+    def flush(self) -> None: ...
+
+
+class RunView(Protocol):
+    """What a run offers the parts that plug into it (faults, ground station, CAN node, excitation):
+    read-only state, a log line, sending a message to the controller, and the recorder's raw-frame and
+    fault-state entries. Nothing else of the runner is theirs to touch."""
+
+    @property
+    def seed(self) -> int: ...
+    @property
+    def lockstep(self) -> bool: ...
+    @property
+    def dt_us(self) -> int: ...
+    @property
+    def truth_period_us(self) -> int: ...
+    @property
+    def plant(self) -> Any: ...  # hil.plant.Plant
+    @property
+    def proc(self) -> Any: ...  # the controller process (subprocess.Popen), None for an external unit
+    @property
+    def trace(self) -> Any: ...  # hil.checks.Trace
+    @property
+    def link(self) -> LinkView | None: ...
+    def log(self, level: str, text: str) -> None: ...
+    def record_raw(self, direction: str, data: bytes, msg: Any, error: str = "") -> None: ...
+    def fault_state(self, t_us: int, payload: dict[str, Any]) -> None: ...
+    def record(
+        self, topic: str, t_us: int, payload: dict[str, Any], schema: tuple[str, dict[str, Any]] | None = None
+    ) -> None: ...
+    def send(self, msg: Any) -> None: ...
 
 
 @dataclass
@@ -90,14 +126,14 @@ class Fault:
         self.record.counters[key] = self.record.counters.get(key, 0) + n
 
     # -- lifecycle, called by the engine ----------------------------------------------------------
-    def start(self, runner: Runner, t_us: int) -> None:
+    def start(self, runner: RunView, t_us: int) -> None:
         """The trigger fired at ``t_us``."""
         self.active = True
         self.start_us = t_us
         self.record.started_s = t_us / 1e6
         self.on_start(runner, t_us)
 
-    def stop(self, runner: Runner, t_us: int, reason: str) -> None:
+    def stop(self, runner: RunView, t_us: int, reason: str) -> None:
         """The end condition held at ``t_us`` (or the run ended)."""
         self.active = False
         self.record.ended_s = t_us / 1e6
@@ -105,13 +141,13 @@ class Fault:
         self.on_stop(runner, t_us)
 
     # -- hooks for subclasses ----------------------------------------------------------------------
-    def on_start(self, runner: Runner, t_us: int) -> None:
+    def on_start(self, runner: RunView, t_us: int) -> None:
         """Apply the fault (actuators, world, process)."""
 
-    def on_stop(self, runner: Runner, t_us: int) -> None:
+    def on_stop(self, runner: RunView, t_us: int) -> None:
         """Undo what on_start did."""
 
-    def step(self, runner: Runner, t_us: int) -> None:
+    def step(self, runner: RunView, t_us: int) -> None:
         """Once per physics step while active."""
 
     def frame(self, frame: SensorFrame) -> SensorFrame | None:

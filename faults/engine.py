@@ -1,18 +1,19 @@
 """The fault engine: turns a scenario's ``faults:`` (and ground-station INJECT_FAILUREs) into what each
 frame, link, actuator, the world and the controller process suffer during one run.
 
-It attaches to a :class:`hil.runner.Runner` through its hooks only:
+It sees the run through :class:`faults.base.RunView` only; the runner calls it:
 
-- ``step_hooks``: once per physics step, before the frames of that step are published: triggers and
-  ends are evaluated on the plant's truth, actuator/world/latency faults act;
-- ``frame_filters``: sensor faults change or suppress frames; ``byte_filters``: link faults;
-- ``wait_hooks``: while lockstep waits for the controller (a hung controller's wall-clock end);
-- ``rx_hooks``: the controller's /ctrl/internal estimate is compared with the truth (estimator error);
-- ``end_hooks``: running faults are ended ("run ended") and summarised.
+- :meth:`FaultEngine.step` once per physics step, before the frames of that step are published: triggers
+  and ends are evaluated on the plant's truth, actuator/world/latency faults act;
+- :meth:`FaultEngine.frame` between a sensor channel and its link (sensor faults change or suppress
+  frames), :meth:`FaultEngine.link_bytes` between the plant and its MAVLink link (link faults);
+- :meth:`FaultEngine.wait` while lockstep waits for the controller (a hung controller's wall-clock end);
+- :meth:`FaultEngine.rx` on each frame from the controller (estimator error from /ctrl/internal);
+- :meth:`FaultEngine.end` once the run is over: running faults are ended ("run ended") and summarised.
 
 Every start and end goes to ``/fault/state`` with sim time, target, type and effect counters; the
 records and the estimator-error samples stay in memory (``FaultEvidence``, on ``runner.trace.faults``)
-for the checks of ``faults.checks``. Each fault draws from its own generator seeded by (run seed,
+for the checks of ``hil.fault_checks``. Each fault draws from its own generator seeded by (run seed,
 fault index), so faults never perturb the sensor noise and a run stays deterministic per seed.
 """
 
@@ -27,21 +28,20 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from faults import spec as fs
 from faults.actuator import ACTUATOR_FAULTS
-from faults.base import Fault, FaultRecord
+from faults.base import Fault, FaultRecord, RunView
+from faults.can import CAN_FAULTS, CanFault, CanFaultSet
 from faults.link import LINK_FAULTS, TICK_MSGID, LinkFault
 from faults.process import PROCESS_FAULTS
 from faults.sensor import SENSOR_FAULTS, SensorFault
 from faults.triggers import EndState, StepContext, TriggerState
 from faults.units import map_failure, name_of
 from faults.world import WORLD_FAULTS
-from hil import topics
 from hil.links import protocol
 from hil.links.frames import world_to_ned
 
 if TYPE_CHECKING:
+    from hil.links.channels import SensorFrame
     from hil.links.udp import Received
-    from hil.runner import Runner
-    from hil.sensors import SensorFrame
 
 _CLASSES: dict[str, dict[str, type[Fault]]] = {
     "sensor": dict(SENSOR_FAULTS),
@@ -49,6 +49,7 @@ _CLASSES: dict[str, dict[str, type[Fault]]] = {
     "rotor": ACTUATOR_FAULTS,
     "world": WORLD_FAULTS,
     "controller": PROCESS_FAULTS,
+    "can": dict(CAN_FAULTS),
 }
 
 
@@ -80,9 +81,9 @@ class _Slot:
 
 
 class FaultEngine:
-    """Runs the faults of one run; construct it with the runner, before :meth:`Runner.run`."""
+    """Runs the faults of one run; construct it with the runner, before :meth:`hil.runner.Runner.run`."""
 
-    def __init__(self, runner: Runner) -> None:
+    def __init__(self, runner: RunView, specs: list[fs.FaultSpec]) -> None:
         self.runner = runner
         self.evidence = FaultEvidence()
         self.slots: list[_Slot] = []
@@ -91,18 +92,11 @@ class FaultEngine:
         self._has_world = False
         self._isolate = False
         self._runtime = 0
-        for spec in runner.sc.faults:
+        for spec in specs:
             self.add(spec)
-        runner.frame_filters.append(self._frame)
-        runner.byte_filters.append(self._bytes)
-        runner.step_hooks.append(self._step)
-        runner.wait_hooks.append(self._wait)
-        runner.rx_hooks.append(self._rx)
-        runner.end_hooks.append(self._end)
         runner.trace.faults = self.evidence
-        gcs = getattr(runner, "gcs", None)
-        if gcs is not None:
-            gcs.on_inject = self.inject
+        # the CAN node's view of the CAN faults (hil.can_bridge applies them to its frames)
+        self.can = CanFaultSet([s.fault for s in self.slots if isinstance(s.fault, CanFault)])
 
     # -- building ------------------------------------------------------------------------------------
     def add(self, spec: fs.FaultSpec, name: str | None = None) -> _Slot:
@@ -132,11 +126,7 @@ class FaultEngine:
 
     # -- the hooks -------------------------------------------------------------------------------------
     def _write(self, event: str, fault: Fault, t_us: int) -> None:
-        rec = self.runner.rec
-        if rec is not None:
-            rec.write_json(
-                topics.FAULT_STATE, t_us, {"event": event, "t_s": t_us / 1e6, **fault.record.as_dict()}
-            )
+        self.runner.fault_state(t_us, {"event": event, "t_s": t_us / 1e6, **fault.record.as_dict()})
 
     def _start(self, slot: _Slot, t_us: int) -> None:
         f = slot.fault
@@ -153,7 +143,7 @@ class FaultEngine:
         counters = ", ".join(f"{k}={v:g}" for k, v in f.record.counters.items())
         self.runner.log("info", f"fault {f.record.name} ended ({reason}): {counters}")
 
-    def _step(self, runner: Runner) -> None:
+    def step(self, runner: RunView) -> None:
         if not self.slots:
             return  # the hot path of a run without faults: one call, nothing else
         t = runner.plant.t_us
@@ -171,12 +161,12 @@ class FaultEngine:
             if f.wants_step:
                 f.step(runner, t)
 
-    def _wait(self, runner: Runner) -> None:
+    def wait(self, runner: RunView) -> None:
         for slot in self.slots:
             if slot.fault.active and slot.fault.wall_expired():
                 self._stop(slot, runner.plant.t_us, "duration (wall clock)")
 
-    def _frame(self, frame: SensorFrame) -> SensorFrame | None:
+    def frame(self, frame: SensorFrame) -> SensorFrame | None:
         faults = self._by_channel.get(frame.channel)
         if not faults:
             return frame
@@ -196,7 +186,7 @@ class FaultEngine:
                 f.count("frames_after_end")
         return out
 
-    def _bytes(self, direction: str, data: bytes) -> bytes | None:
+    def link_bytes(self, direction: str, data: bytes) -> bytes | None:
         link = self.runner.link
         if self._isolate and link is not None:
             link.flush()  # the altered frame before this one leaves in a datagram of its own
@@ -215,7 +205,7 @@ class FaultEngine:
             self._isolate = True
         return out
 
-    def _rx(self, runner: Runner, frame: Received) -> None:
+    def rx(self, runner: RunView, frame: Received) -> None:
         msg = frame.msg
         if msg is None or msg.get_type() != "DEBUG_FLOAT_ARRAY" or msg.name != "CTRL":
             return
@@ -231,7 +221,7 @@ class FaultEngine:
         self.evidence.est_t.append(tr.t[i])
         self.evidence.est_err.append(err)
 
-    def _end(self, runner: Runner) -> None:
+    def end(self, runner: RunView) -> None:
         t = runner.plant.t_us
         for slot in self.slots:
             f = slot.fault

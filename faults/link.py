@@ -22,11 +22,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from faults.base import Fault
+from faults.base import Fault, RunView
 
 if TYPE_CHECKING:
     from faults.spec import FaultSpec
-    from hil.runner import Runner
 
 TICK_MSGID = mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME
 
@@ -123,14 +122,14 @@ class Latency(LinkFault):
         self._decoder = mavlink2.MAVLink(None)
         self._decoder.robust_parsing = True
 
-    def step(self, runner: Runner, t_us: int) -> None:
+    def step(self, runner: RunView, t_us: int) -> None:
         self._now_us = t_us
         if not self._held or self._held[0][0] > t_us or runner.link is None:
             return
         while self._held and self._held[0][0] <= t_us:
             _, _, data = heapq.heappop(self._held)
             runner.link.send_bytes(data)
-            runner._record_raw("plant->ctrl", data, self._decode(data))  # noqa: SLF001 - the runner's raw log
+            runner.record_raw("plant->ctrl", data, self._decode(data))
             self.count("frames_delayed")
         runner.link.flush()
 

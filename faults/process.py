@@ -13,21 +13,17 @@ from __future__ import annotations
 import os
 import signal
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from faults.base import Fault
+from faults.base import Fault, RunView
 from faults.spec import Duration, FaultSpec
-
-if TYPE_CHECKING:
-    from hil.runner import Runner
 
 
 class ProcessFault(Fault):
     EFFECT_KEYS = ("signals_sent",)
 
-    def _signal(self, runner: Runner, sig: signal.Signals) -> bool:
+    def _signal(self, runner: RunView, sig: signal.Signals) -> bool:
         proc = runner.proc
         if proc is None or proc.poll() is not None:
             self.count("signal_failed")
@@ -46,11 +42,11 @@ class Hang(ProcessFault):
         super().__init__(spec, name, rng)
         self._stopped_at = 0.0
 
-    def on_start(self, runner: Runner, t_us: int) -> None:
+    def on_start(self, runner: RunView, t_us: int) -> None:
         if self._signal(runner, signal.SIGSTOP):
             self._stopped_at = time.monotonic()
 
-    def on_stop(self, runner: Runner, t_us: int) -> None:
+    def on_stop(self, runner: RunView, t_us: int) -> None:
         if self._stopped_at:
             self._signal(runner, signal.SIGCONT)
             self.count("stopped_wall_s", time.monotonic() - self._stopped_at)
@@ -66,7 +62,7 @@ class Hang(ProcessFault):
 
 
 class Crash(ProcessFault):
-    def on_start(self, runner: Runner, t_us: int) -> None:
+    def on_start(self, runner: RunView, t_us: int) -> None:
         self._signal(runner, signal.SIGKILL)
 
 

@@ -1,6 +1,6 @@
 """Sensor-channel faults (attitude, imu, mocap, tactile), in MAVLink's FAILURE_TYPE vocabulary.
 
-They act on :class:`hil.sensors.SensorFrame` objects before the link encodes them, so the same fault
+They act on :class:`hil.links.channels.SensorFrame` objects before the link encodes them, so the same fault
 works on MAVLink and CAN. Frame values are NED/FRD, SI. The "main field" that wrong and drift bias is
 the NED position (m) for mocap, the Euler angles (rad) for attitude, the specific force (m/s^2) for imu
 and the [front, back] pad forces (N) for tactile.
@@ -25,13 +25,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from faults.base import Fault
+from faults.base import Fault, RunView
 from hil.links.frames import euler_to_quat, quat_to_euler
 
 if TYPE_CHECKING:
     from faults.spec import FaultSpec
-    from hil.runner import Runner
-    from hil.sensors import SensorFrame
+    from hil.links.channels import SensorFrame
 
 
 def _bias(frame: SensorFrame, offset: np.ndarray, scale: float) -> SensorFrame:
@@ -86,7 +85,7 @@ class Stuck(SensorFault):
         if not self.active:
             self._last = frame
 
-    def on_start(self, runner: Runner, t_us: int) -> None:
+    def on_start(self, runner: RunView, t_us: int) -> None:
         self._held = self._last
 
     def frame(self, frame: SensorFrame) -> SensorFrame | None:
@@ -145,7 +144,7 @@ class Delayed(SensorFault):
         super().__init__(spec, name, rng)
         self._queue: deque[SensorFrame] = deque()
 
-    def on_stop(self, runner: Runner, t_us: int) -> None:
+    def on_stop(self, runner: RunView, t_us: int) -> None:
         self.count("frames_lost", len(self._queue))
         self._queue.clear()
 

@@ -25,13 +25,27 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 SENSOR_TARGETS = ("attitude", "imu", "mocap", "tactile")
 LINK_TARGETS = ("mavlink",)
 ROTOR_TARGETS = ("rotor0", "rotor1", "rotor2", "rotor3")
-TARGETS = (*SENSOR_TARGETS, *LINK_TARGETS, *ROTOR_TARGETS, "world", "controller")
+TARGETS = (*SENSOR_TARGETS, *LINK_TARGETS, "can", *ROTOR_TARGETS, "world", "controller")
 
 SENSOR_TYPES = ("off", "stuck", "garbage", "wrong", "slow", "delayed", "intermittent", "drift")
 LINK_TYPES = ("loss", "burst", "latency", "corruption", "partition")
 ROTOR_TYPES = ("thrust_loss",)
 WORLD_TYPES = ("gust", "wall_turbulence")
 CONTROLLER_TYPES = ("hang", "crash")
+CAN_TYPES = ("drop", "stuck", "bus_off", "error_frames", "babble")
+#: the sensor frames of the DBC (hil/links/aerial_hil.dbc) a CAN fault may name
+CAN_SENSOR_MESSAGES = (
+    "TACTILE_FRONT",
+    "TACTILE_BACK",
+    "ATTITUDE",
+    "ANGULAR_RATE",
+    "ACCEL",
+    "MOCAP_POSITION",
+    "MOCAP_POSITION_Z",
+)
+CanMessage = Literal[
+    "TACTILE_FRONT", "TACTILE_BACK", "ATTITUDE", "ANGULAR_RATE", "ACCEL", "MOCAP_POSITION", "MOCAP_POSITION_Z"
+]
 
 
 def target_kind(target: str) -> str:
@@ -42,7 +56,7 @@ def target_kind(target: str) -> str:
         return "link"
     if target in ROTOR_TARGETS:
         return "rotor"
-    return target
+    return target  # world, controller, can
 
 
 TYPES_BY_KIND: dict[str, tuple[str, ...]] = {
@@ -51,6 +65,7 @@ TYPES_BY_KIND: dict[str, tuple[str, ...]] = {
     "rotor": ROTOR_TYPES,
     "world": WORLD_TYPES,
     "controller": CONTROLLER_TYPES,
+    "can": CAN_TYPES,
 }
 
 
@@ -156,6 +171,37 @@ class HangParams(_Model):
     stopped controller stops lockstep sim time)."""
 
 
+class CanDropParams(_Model):
+    """Each frame of ``messages`` the harness's CAN node would send is lost with probability ``rate``
+    (seeded); HIL_TIME is never dropped by this type (bus_off silences everything)."""
+
+    messages: list[CanMessage] = list(CAN_SENSOR_MESSAGES)  # type: ignore[arg-type]
+    rate: float = Field(1.0, gt=0, le=1)
+
+
+class CanStuckParams(_Model):
+    """The harness's node keeps sending, for each of ``messages``, the exact bytes of the last frame sent
+    before the fault (counter and time_us frozen)."""
+
+    messages: list[CanMessage] = ["TACTILE_FRONT", "TACTILE_BACK"]
+
+
+class CanErrorFramesParams(_Model):
+    """A second node on the bus puts error frames on it at ``rate_hz`` (sim time)."""
+
+    rate_hz: float = Field(100.0, gt=0, le=1000)
+
+
+class CanBabbleParams(_Model):
+    """A second node sends ``message`` at ``rate_hz`` with the given contact flag and force (N), its own
+    rolling counter and the current sim time."""
+
+    message: Literal["TACTILE_FRONT", "TACTILE_BACK"] = "TACTILE_FRONT"
+    contact: bool = True
+    force_n: float = Field(5.0, ge=-327.68, le=327.67)
+    rate_hz: float = Field(100.0, gt=0, le=1000)
+
+
 PARAMS: dict[str, type[_Model]] = {
     "off": NoParams,
     "stuck": NoParams,
@@ -175,7 +221,19 @@ PARAMS: dict[str, type[_Model]] = {
     "wall_turbulence": WallTurbulenceParams,
     "hang": HangParams,
     "crash": NoParams,
+    "drop": CanDropParams,
+    "stuck_can": CanStuckParams,
+    "bus_off": NoParams,
+    "error_frames": CanErrorFramesParams,
+    "babble": CanBabbleParams,
 }
+
+
+def params_model(target: str, type_: str) -> type[_Model]:
+    """The params model of fault ``type_`` on ``target`` (``stuck`` on CAN freezes frames, not a sensor)."""
+    if type_ == "stuck" and target_kind(target) == "can":
+        return PARAMS["stuck_can"]
+    return PARAMS[type_]
 
 
 # -- triggers ------------------------------------------------------------------------------------------
@@ -278,25 +336,26 @@ class FaultSpec(_Model):
             raise ValueError(
                 f"unknown fault type {self.type!r} for target {self.target!r} (expected one of: {', '.join(valid)})"
             )
+        model = params_model(self.target, self.type)
         try:
-            PARAMS[self.type].model_validate(self.params)
+            model.model_validate(self.params)
         except ValueError as exc:
             first = str(exc).splitlines()
             detail = " ".join(line.strip() for line in first[1:3]) if len(first) > 1 else str(exc)
-            fields = ", ".join(PARAMS[self.type].model_fields) or "none"
+            fields = ", ".join(model.model_fields) or "none"
             raise ValueError(f"params of {self.type}: {detail} (keys: {fields})") from None
         return self
 
     def parsed_params(self) -> Any:
         """The params validated into the type's model."""
-        return PARAMS[self.type].model_validate(self.params)
+        return params_model(self.target, self.type).model_validate(self.params)
 
     def label(self, index: int) -> str:
         """The fault's name, or ``target:type#index``."""
         return self.name or f"{self.target}:{self.type}#{index}"
 
 
-# -- checks on fault evidence (evaluated by faults.checks) -----------------------------------------------
+# -- checks on fault evidence (evaluated by hil.fault_checks) -----------------------------------------------
 class FaultTookEffect(_Model):
     """Every fault (or the one named ``fault``) that started changed something (frames suppressed, bytes
     altered, thrust removed, ...), and every declared fault started (unless its random draw skipped it).

@@ -12,26 +12,23 @@ from __future__ import annotations
 
 import math
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
 from faults import spec as fs
-
-if TYPE_CHECKING:
-    from hil.plant import Truth
-    from hil.runner import Runner
+from faults.base import RunView
 
 
 class StepContext:
     """What triggers may look at during one physics step: sim time and (lazily) the plant's truth."""
 
-    def __init__(self, runner: Runner, t_us: int) -> None:
+    def __init__(self, runner: RunView, t_us: int) -> None:
         self.runner = runner
         self.t_us = t_us
 
     @cached_property
-    def truth(self) -> Truth:
+    def truth(self) -> Any:  # hil.plant.Truth
         return self.runner.plant.truth()
 
     @property

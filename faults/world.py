@@ -12,24 +12,20 @@ active world faults add theirs. Counter ``impulse_ns``: the magnitude of the app
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from faults.base import Fault
-
-if TYPE_CHECKING:
-    from hil.runner import Runner
+from faults.base import Fault, RunView
 
 
 class WorldFault(Fault):
     EFFECT_KEYS = ("impulse_ns",)
 
-    def force(self, runner: Runner, t_us: int) -> np.ndarray:
+    def force(self, runner: RunView, t_us: int) -> np.ndarray:
         """The force (N, world) this fault applies now."""
         return np.zeros(3)
 
-    def step(self, runner: Runner, t_us: int) -> None:
+    def step(self, runner: RunView, t_us: int) -> None:
         f = self.force(runner, t_us)
         runner.plant.external_force += f
         self.count("impulse_ns", float(np.linalg.norm(f)) * runner.dt_us * 1e-6)
@@ -40,14 +36,14 @@ class WorldFault(Fault):
 
 
 class Gust(WorldFault):
-    def force(self, runner: Runner, t_us: int) -> np.ndarray:
+    def force(self, runner: RunView, t_us: int) -> np.ndarray:
         p = self.params
         ramp = 1.0 if p.rise_s <= 0 else min(1.0, (t_us - self.start_us) * 1e-6 / p.rise_s)
         return np.asarray(p.force_n, dtype=float) * ramp
 
 
 class WallTurbulence(WorldFault):
-    def force(self, runner: Runner, t_us: int) -> np.ndarray:
+    def force(self, runner: RunView, t_us: int) -> np.ndarray:
         p = self.params
         xs = runner.plant.truth().x_surface
         if xs is None:

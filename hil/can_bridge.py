@@ -1,7 +1,9 @@
 """The harness's CAN node: routed sensor frames onto the bus, CAN recorded, CAN faults, the stale-contact check.
 
-Created by the runner for every run (passive when nothing is routed over CAN). Per physics step (a runner
-step hook) it starts/stops the CAN faults, lets the second node (babbler, error frames) send, and drains
+Created by the runner for every run (passive when nothing is routed over CAN); it sees the run through
+:class:`faults.base.RunView`. Its frames pass the CAN faults (:class:`faults.can.CanFaultSet`, started
+and ended by the fault engine) on their way to the bus. Per physics step (:meth:`CanBridge.step`) it lets
+the second node of a fault (babbler, error frames) send, and drains
 the harness's own receive queue: frames from other nodes are decoded and recorded (``bus->plant``), bad
 ones counted and logged, never raised. Its own frames (python-can's udp_multicast loops them back) are
 recognised and skipped.
@@ -20,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from faults.can import CanFaults
+from faults.base import RunView
+from faults.can import CanFaultSet
 from hil import topics
 from hil.checks import CheckResult
 from hil.links import protocol
@@ -35,14 +38,13 @@ from hil.links.can import (
     load_database,
     open_bus,
 )
-from hil.links.can_route import NoStaleContactClaim
+from hil.links.can_route import LinksCfg, NoStaleContactClaim
 from hil.links.frames import quat_to_euler
 from hil.scenario import ScenarioError
 
 if TYPE_CHECKING:
+    from hil.links.channels import SensorFrame
     from hil.links.udp import Received
-    from hil.runner import Runner
-    from hil.sensors import SensorFrame
 
 _ECHO_LIMIT = 100_000  # frames awaiting their loop-back before the echo table is reset
 
@@ -54,26 +56,24 @@ def _key(msg: can.Message) -> tuple[int, bool, bytes]:
 class CanBridge:
     """The harness side of the CAN link for one run (see the module docstring)."""
 
-    def __init__(self, runner: Runner) -> None:
+    def __init__(self, runner: RunView, links: LinksCfg, faults: CanFaultSet) -> None:
         self.runner = runner
-        self.cfg = runner.sc.links
+        self.cfg = links
         self.routed = set(self.cfg.can_channels())
         self.db = load_database()
         self.link: CanLink | None = None
         self.second: can.BusABC | None = None
-        self.faults = CanFaults(list(self.cfg.can.faults), runner.seed)
-        if self.cfg.can.faults and not self.routed:
-            raise ScenarioError("links.can.faults: no channel is routed over CAN (links.route)")
+        self.faults = faults
+        if faults.faults and not self.routed:
+            raise ScenarioError(
+                "faults: a fault targets can, but no channel is routed over CAN (links.route)"
+            )
         self._echo: collections.Counter[tuple[int, bool, bytes]] = collections.Counter()
         self._time_sent_us = -1
-        self._decoded: set[str] = set()
         self.stats: dict[str, int] = {"tx_suppressed": 0, "foreign_on_own_id": 0, "rx_bad": 0}
         # the stale-contact check: when tactile last reached the controller, and its contact claims
         self.tactile_delivered_us: list[int] = []
         self.claims: list[tuple[int, float, float]] = []  # (sim us, mode_lon, tactile age s at that tick)
-        runner.step_hooks.append(self.step)
-        runner.rx_hooks.append(self._rx)
-        runner.end_hooks.append(lambda _r: self.close())
         runner.trace.extra_checks[NoStaleContactClaim] = self.check_stale_claim
 
     # -- lifecycle -----------------------------------------------------------------------------------
@@ -107,11 +107,9 @@ class CanBridge:
     def close(self) -> None:
         """Log the counters and fault states to /log, then shut the buses down."""
         r = self.runner
-        if self.link is not None and r.rec is not None:
+        if self.link is not None:
             counters = {**self.link.stats(), **self.stats, "echo_pending": sum(self._echo.values())}
             r.log("info", f"can counters: {counters}")
-            for st in self.faults.states():
-                r.log("info", f"can fault {st}")
         for bus in (self.link.bus if self.link else None, self.second):
             if bus is not None:
                 bus.shutdown()
@@ -120,11 +118,8 @@ class CanBridge:
 
     # -- recording -----------------------------------------------------------------------------------
     def _record(self, direction: str, msg: can.Message, name: str, ok: bool, error: str = "") -> None:
-        rec = self.runner.rec
-        if rec is None:
-            return
         t = self.runner.plant.t_us
-        rec.write_json(
+        self.runner.record(
             topics.CAN_RAW,
             t,
             {
@@ -147,13 +142,9 @@ class CanBridge:
             return
         if not isinstance(signals, dict):
             return
-        topic = topics.can_topic(name)
-        if name not in self._decoded:
-            self._decoded.add(name)
-            rec.register_json(topic, *topics.can_schema(name))
         row: dict[str, Any] = {str(k): v for k, v in signals.items() if isinstance(v, int | float)}
         row["direction"] = direction
-        rec.write_json(topic, t, row)
+        self.runner.record(topics.can_topic(name), t, row, topics.can_schema(name))
 
     def _send(self, msg: can.Message, name: str) -> None:
         assert self.link is not None
@@ -212,14 +203,10 @@ class CanBridge:
         return True
 
     # -- per step ------------------------------------------------------------------------------------
-    def step(self, runner: Runner) -> None:
-        """Runner step hook: CAN faults, the second node's frames, and the harness's receive queue."""
+    def step(self, runner: RunView) -> None:
+        """RunView step hook: CAN faults, the second node's frames, and the harness's receive queue."""
         if self.link is None:
             return
-        for f, what in self.faults.step(runner.plant):
-            runner.log(
-                "warning" if what == "started" else "info", f"can fault {f.label} ({f.cfg.type}) {what}"
-            )
         if self.second is not None:
             for msg in self.faults.disturb(runner.plant.t_us):
                 self._echo[_key(msg)] += 1
@@ -304,8 +291,8 @@ class CanBridge:
         return names
 
     # -- the stale-contact check ---------------------------------------------------------------------
-    def _rx(self, runner: Runner, f: Received) -> None:
-        """Runner rx hook: the controller's internals (DEBUG_FLOAT_ARRAY "CTRL") feed the stale-contact check."""
+    def rx(self, runner: RunView, f: Received) -> None:
+        """RunView rx hook: the controller's internals (DEBUG_FLOAT_ARRAY "CTRL") feed the stale-contact check."""
         m = f.msg
         if m is not None and m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "CTRL":
             self.on_internals(runner.plant.t_us, protocol.decode_internals(m))

@@ -16,6 +16,7 @@ import numpy as np
 
 from faults.spec import FAULT_CHECKS
 from hil import scenario as sc
+from hil.clock import LatencyP99, MaxStepLateness
 
 
 @dataclass
@@ -311,6 +312,19 @@ def _corridor(c: sc.Corridor, a: dict[str, np.ndarray]) -> CheckResult:
     )
 
 
+def _timing(c: LatencyP99 | MaxStepLateness, trace: Trace) -> CheckResult:
+    """latency_p99 / max_step_lateness on the run's wall-clock timing (ms); no samples is a failure."""
+    if isinstance(c, LatencyP99):
+        values, what = trace.answer_latency_s, "answer latency p99"
+    else:
+        values, what = trace.step_lateness_s, "largest plant-step lateness (real time only)"
+    if not values:
+        return _result(c.name or c.type, math.nan, c.max_ms, False, "ms", f"no samples of {what}")
+    v = np.asarray(values) * 1e3
+    m = float(np.percentile(v, 99)) if isinstance(c, LatencyP99) else float(v.max())
+    return _result(c.name or c.type, m, c.max_ms, m <= c.max_ms, "ms", f"{what} over {v.size} ticks")
+
+
 def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[CheckResult]:
     """Run every configured check on ``trace``."""
     if trace.faults is not None:  # a run with faults always checks that they took effect
@@ -344,8 +358,10 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
         elif isinstance(c, sc.DeadlineMisses):
             m = trace.deadline_misses
             out.append(_result(c.name or "deadline_misses", m, c.max, m <= c.max, "ticks"))
+        elif isinstance(c, LatencyP99 | MaxStepLateness):
+            out.append(_timing(c, trace))
         elif isinstance(c, FAULT_CHECKS):
-            from faults.checks import evaluate_fault_check  # faults.checks imports this module
+            from hil.fault_checks import evaluate_fault_check  # hil.fault_checks imports this module
 
             out.append(evaluate_fault_check(c, trace))
         elif type(c) in trace.extra_checks:

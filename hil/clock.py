@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+from pydantic import BaseModel, ConfigDict, Field
+
 ClockMode = Literal["lockstep", "realtime"]
 
 
@@ -78,3 +80,24 @@ class Clock:
                 return False
             if poll(min(remaining, 0.05)):
                 return True
+
+
+class _Check(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class LatencyP99(_Check):
+    """The 99th percentile of the controller's answer latency (wall ms from the tick marker to the setpoint
+    answering it) stays within ``max_ms``. Meant for ``--clock realtime`` and a board on the bench."""
+
+    type: Literal["latency_p99"]
+    name: str | None = None
+    max_ms: float = Field(gt=0, le=86_400_000)
+
+
+class MaxStepLateness(_Check):
+    """In real time, no plant step starts more than ``max_ms`` (wall ms) behind its wall-clock slot."""
+
+    type: Literal["max_step_lateness"]
+    name: str | None = None
+    max_ms: float = Field(gt=0, le=86_400_000)

@@ -17,14 +17,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from faults.base import RunView
 from hil import topics
-
-if TYPE_CHECKING:
-    from hil.runner import Runner
 
 Axis = Literal["roll", "pitch", "yaw"]
 AXES: tuple[Axis, ...] = ("roll", "pitch", "yaw")
@@ -142,7 +140,7 @@ def schedule(cfg: ExcitationCfg) -> list[Window]:
 
 
 class ExcitationHook:
-    """Runner step hook: adds the excitation to ``plant.command`` after the setpoint is applied.
+    """RunView step hook: adds the excitation to ``plant.command`` after the setpoint is applied.
 
     The runner applies a new setpoint only when one falls due, so between setpoints ``plant.command``
     still holds last step's sum; the hook keeps the controller's own reference (``base``) and re-adds
@@ -159,7 +157,6 @@ class ExcitationHook:
         self.windows = schedule(cfg)
         self._base: tuple[float, float, float, float] | None = None
         self._last: tuple[float, float, float, float] | None = None
-        self._registered = False
         self._sum = [0.0, 0.0, 0.0]  # applied roll, pitch, yaw references summed since the last record
         self._n = 0
 
@@ -170,7 +167,7 @@ class ExcitationHook:
                 return w
         return None
 
-    def __call__(self, runner: Runner) -> None:
+    def __call__(self, runner: RunView) -> None:
         plant = runner.plant
         if plant.command is not self._last:  # a new setpoint (or a reset) since the last step
             self._base = plant.command
@@ -187,7 +184,7 @@ class ExcitationHook:
             out = (cmd[0], cmd[1], cmd[2], cmd[3])
         self._last = plant.command = out
         if t_us % runner.truth_period_us == 0:
-            if w is not None and runner.rec is not None and self._n > 0:
+            if w is not None and self._n > 0:
                 self._write(runner, t_us, w, value, freq)
             self._sum = [0.0, 0.0, 0.0]
             self._n = 0
@@ -197,13 +194,9 @@ class ExcitationHook:
         s[2] += out[2]
         self._n += 1
 
-    def _write(self, runner: Runner, t_us: int, w: Window, value: float, freq: float) -> None:
-        assert runner.rec is not None
-        if not self._registered:
-            runner.rec.register_json(topics.EXCITATION, SCHEMA_NAME, SCHEMA)
-            self._registered = True
+    def _write(self, runner: RunView, t_us: int, w: Window, value: float, freq: float) -> None:
         n = self._n
-        runner.rec.write_json(
+        runner.record(
             topics.EXCITATION,
             t_us,
             {
@@ -218,4 +211,5 @@ class ExcitationHook:
                 "mean_over_us": n * runner.dt_us,
                 "physics_dt_us": runner.dt_us,
             },
+            (SCHEMA_NAME, SCHEMA),
         )

@@ -24,17 +24,16 @@ import errno
 import struct
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from faults.base import RunView
 from hil.links import protocol
 from hil.links.frames import world_to_ned
+from hil.links.link import signing_timestamp
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
 from hil.scenario import ScenarioError
-
-if TYPE_CHECKING:
-    from hil.runner import Runner
 
 DEFAULT_PORT = 14550
 POLL_PERIOD_US = 10_000  # poll the socket every 10 ms of sim time (and while waiting for the controller)
@@ -48,9 +47,18 @@ def _bytewise(value: int) -> float:
 
 
 class GroundStation:
-    """The run's GCS endpoint; ``on_inject(unit, type, instance) -> MAV_RESULT`` is set by the fault engine."""
+    """The run's GCS endpoint; ``on_inject(unit, type, instance) -> MAV_RESULT`` is set by the runner (the
+    fault engine's). The runner calls :meth:`step` every physics step, :meth:`serve` while lockstep waits
+    and :meth:`end` once. With ``key``, frames not signed with it are refused and counted (link stats)."""
 
-    def __init__(self, runner: Runner, port: int, wait_s: float = 0.0, max_rtf: float | None = None) -> None:
+    def __init__(
+        self,
+        runner: RunView,
+        port: int,
+        wait_s: float = 0.0,
+        max_rtf: float | None = None,
+        key: bytes | None = None,
+    ) -> None:
         self.runner = runner
         self.wait_s = wait_s
         self.max_rtf = max_rtf
@@ -64,13 +72,12 @@ class GroundStation:
             self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
             self.note = f"udp {LOOPBACK}:{port} is in use; "
         self.link.follow_peer = True  # a new GCS replaces the old one
+        if key is not None:  # only a ground station that signs with the run's key may command the plant
+            self.link.set_key(key, signing_timestamp())
         self.peers_seen: set[tuple[int, int]] = set()
         self.commands = 0
         self._wall0: float | None = None
         self._closed = False
-        runner.step_hooks.append(self._step)
-        runner.wait_hooks.append(self._serve)
-        runner.end_hooks.append(self._end)
 
     @property
     def port(self) -> int:
@@ -78,14 +85,14 @@ class GroundStation:
         return self.link.port
 
     # -- hooks ---------------------------------------------------------------------------------------
-    def _step(self, runner: Runner) -> None:
+    def step(self, runner: RunView) -> None:
         t = runner.plant.t_us
         if t % POLL_PERIOD_US and not self.max_rtf and self._wall0 is not None:
             return  # nothing is due on this physics step
         if self._wall0 is None:
             self._begin(runner)
         if t % POLL_PERIOD_US == 0:
-            self._serve(runner)
+            self.serve(runner)
         if self.link.remote is not None:
             if t % 1_000_000 == 0:
                 self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
@@ -97,7 +104,7 @@ class GroundStation:
             if ahead > 0.002:
                 time.sleep(ahead)
 
-    def _begin(self, runner: Runner) -> None:
+    def _begin(self, runner: RunView) -> None:
         runner.log(
             "info",
             f"ground station: {self.note}udp {LOOPBACK}:{self.port} (MAVSDK: udpout://{LOOPBACK}:{self.port})",
@@ -111,7 +118,7 @@ class GroundStation:
                     runner.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
                     runner.link.flush()
                     last_hb = time.monotonic()
-                self._serve(runner, 0.05)
+                self.serve(runner, 0.05)
             runner.log(
                 "info" if self.peers_seen else "warning",
                 f"ground station: {'connected' if self.peers_seen else 'none came'} after waiting "
@@ -119,19 +126,19 @@ class GroundStation:
             )
         self._wall0 = time.monotonic()
 
-    def _serve(self, runner: Runner, timeout_s: float = 0.0) -> None:
+    def serve(self, runner: RunView, timeout_s: float = 0.0) -> None:
         """Read and answer everything waiting on the socket."""
         if self._closed:
             return
         for f in self.link.poll(timeout_s):
-            runner._record_raw("gcs->plant", f.data, f.msg, f.error)  # noqa: SLF001 - the runner's raw log
+            runner.record_raw("gcs->plant", f.data, f.msg, f.error)
             if f.msg is not None:
                 self._handle(runner, f.msg)
         self.link.flush()
 
-    def _end(self, runner: Runner) -> None:
+    def end(self, runner: RunView) -> None:
         if not self._closed:
-            self._serve(runner)
+            self.serve(runner)
             self._closed = True
             self.link.close()
 
@@ -139,9 +146,9 @@ class GroundStation:
     def _send(self, msg: Any) -> None:
         data = self.link.pack(msg)
         if self.link.send_bytes(data):
-            self.runner._record_raw("plant->gcs", data, msg)  # noqa: SLF001 - the runner's raw log
+            self.runner.record_raw("plant->gcs", data, msg)
 
-    def _telemetry(self, runner: Runner) -> None:
+    def _telemetry(self, runner: RunView) -> None:
         tr = runner.plant.truth()
         ms = tr.t_us // 1000
         roll, pitch, yaw = tr.rpy_ned
@@ -164,7 +171,7 @@ class GroundStation:
             protocol.PLANT_COMPONENT,
         )
 
-    def _handle(self, runner: Runner, msg: Any) -> None:
+    def _handle(self, runner: RunView, msg: Any) -> None:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":

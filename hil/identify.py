@@ -20,7 +20,7 @@ Per axis lambda in (roll, pitch, yaw), from a recording of a scenario with an ``
    c free (reported), and c = b, tau >= 0 (:func:`fit_written`): the one written for the controller.
 4. Time-domain validation: the fitted model driven by the recorded u over the window; VAF (%) against y.
 
-Output: a VehicleModel YAML (``b_roll, bd_roll, c_roll, tau_roll, ...``, read by ``controllers.model``,
+Output: a VehicleModel YAML (``b_roll, bd_roll, c_roll, tau_roll, ...``, read by ``hil.links.model``,
 which refuses tau >= Ts) with the fit quality and the other two fits as comments, a ``.fit.json`` side
 file, a rich table on stdout and a Bode plot per axis.
 Note that the plant's explicit 1 kHz loop realises eq. (1) with every parameter scaled by about

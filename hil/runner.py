@@ -33,7 +33,6 @@ from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from controllers.model import VehicleModel
 from faults.engine import FaultEngine
 from hil import topics
 from hil.can_bridge import CanBridge
@@ -44,6 +43,7 @@ from hil.gcs import GroundStation
 from hil.links import protocol
 from hil.links.frames import world_to_ned
 from hil.links.link import LinkUrl, load_key, parse_url, signing_timestamp
+from hil.links.model import VehicleModel
 from hil.links.peer import udp_port_owned_by
 from hil.links.serial import SerialLink, budget_per_tick, open_pty, open_serial
 from hil.links.udp import MavlinkEndpoint, Received, is_loopback
@@ -288,9 +288,25 @@ class Runner:
         g = scenario.gcs
         port = g.port if gcs_port is None else gcs_port
         wait = g.wait_s if gcs_wait_s is None else gcs_wait_s
-        self.gcs = None if port is None else GroundStation(self, port, wait, g.max_rtf)
-        self.faults = FaultEngine(self)
-        self.can = CanBridge(self)  # routed channels over CAN, /bus/can/*, CAN faults (hil.can_bridge)
+        self.gcs = None if port is None else GroundStation(self, port, wait, g.max_rtf, self.key)
+        if self.gcs is not None:
+            self.step_hooks.append(self.gcs.step)
+            self.wait_hooks.append(self.gcs.serve)
+            self.end_hooks.append(self.gcs.end)
+        self.faults = FaultEngine(self, list(scenario.faults))
+        self.frame_filters.append(self.faults.frame)
+        self.byte_filters.append(self.faults.link_bytes)
+        self.step_hooks.append(self.faults.step)
+        self.wait_hooks.append(self.faults.wait)
+        self.rx_hooks.append(self.faults.rx)
+        self.end_hooks.append(self.faults.end)
+        if self.gcs is not None:
+            self.gcs.on_inject = self.faults.inject
+        # routed channels over CAN, /bus/can/*, the CAN faults between the node and its bus (hil.can_bridge)
+        self.can = CanBridge(self, scenario.links, self.faults.can)
+        self.step_hooks.append(self.can.step)
+        self.rx_hooks.append(self.can.rx)
+        self.end_hooks.append(lambda _r: self.can.close())
         self.tick_budget: int | None = None
         if self.link_url.scheme in ("serial", "pty"):
             need = self.tick_bytes()
@@ -371,7 +387,24 @@ class Runner:
         self.rec.write_proto(topics.LOG, t, msg)
         self.log_lines.append(f"[{t / 1e6:9.3f}] {level}: {text}")
 
-    def _record_raw(self, direction: str, data: bytes, msg: Any, error: str = "") -> None:
+    def record(
+        self, topic: str, t_us: int, payload: dict[str, Any], schema: tuple[str, dict[str, Any]] | None = None
+    ) -> None:
+        """A JSON message on ``topic`` at sim ``t_us``; ``schema`` (name, JSON schema) registers the topic the
+        first time (topics of the fixed set are registered at start)."""
+        assert self.rec is not None
+        if schema is not None and topic not in self._decoded:
+            self._decoded.add(topic)
+            self.rec.register_json(topic, *schema)
+        self.rec.write_json(topic, t_us, payload)
+
+    def fault_state(self, t_us: int, payload: dict[str, Any]) -> None:
+        """A fault's start, end or summary on /fault/state."""
+        assert self.rec is not None
+        self.rec.write_json(topics.FAULT_STATE, t_us, payload)
+
+    def record_raw(self, direction: str, data: bytes, msg: Any, error: str = "") -> None:
+        """A frame as it crossed a MAVLink link (``msg`` None: bad, ``error`` says why), and decoded."""
         assert self.rec is not None
         t = self.plant.t_us
         name = msg.get_type() if msg is not None else ""
@@ -413,7 +446,7 @@ class Runner:
         if out is None:
             return
         self.link.send_bytes(out)
-        self._record_raw(
+        self.record_raw(
             "plant->ctrl", out, msg if out == data else None, "" if out == data else "altered by fault"
         )
 
@@ -444,7 +477,7 @@ class Runner:
         if self.link is not None and self.link.refused_new:
             self._log_refused()
         for f in frames:
-            self._record_raw("ctrl->plant", f.data, f.msg, f.error)
+            self.record_raw("ctrl->plant", f.data, f.msg, f.error)
             for rx in self.rx_hooks:
                 rx(self, f)
             if f.msg is None:
@@ -598,7 +631,7 @@ class Runner:
             self._log_refused()
             for f in frames:
                 if f.msg is not None and f.msg.get_type() == "HEARTBEAT":
-                    self._record_raw("ctrl->plant", f.data, f.msg)
+                    self.record_raw("ctrl->plant", f.data, f.msg)
                     if self.external:
                         self.log("info", f"unit under test: HEARTBEAT from {self.link.peer()}")
                     return None

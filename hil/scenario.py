@@ -10,6 +10,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from faults.spec import DockedWithin, EstimatorError, FaultSpec, FaultTookEffect
+from hil.clock import LatencyP99, MaxStepLateness
 from hil.errors import InputError
 from hil.excitation import ExcitationCfg
 from hil.links.can_route import LinksCfg, NoStaleContactClaim
@@ -372,7 +373,9 @@ CheckCfg = Annotated[
     | FaultTookEffect
     | EstimatorError
     | DockedWithin
-    | NoStaleContactClaim,
+    | NoStaleContactClaim
+    | LatencyP99
+    | MaxStepLateness,
     Field(discriminator="type"),
 ]
 

@@ -6,14 +6,13 @@ encode them (MAVLink or CAN). Schedules are integer microseconds, so they never 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from hil.links.channels import CHANNELS, SensorFrame
 from hil.links.frames import euler_to_quat, flu_to_frd, quat_to_euler, quat_world_flu_to_ned_frd, world_to_ned
 from hil.plant import Truth
-
-CHANNELS = ("attitude", "imu", "mocap", "tactile")
 
 
 @dataclass(frozen=True)
@@ -36,15 +35,6 @@ class SensorRates:
     imu_hz: float = 250.0
     mocap_hz: float = 100.0
     tactile_hz: float = 100.0
-
-
-@dataclass
-class SensorFrame:
-    """One sensor sample as it goes on the wire: channel name, sim time (us), values (NED/FRD, SI)."""
-
-    channel: str
-    t_us: int
-    data: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def period_us(rate_hz: float) -> int:

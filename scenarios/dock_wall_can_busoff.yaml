@@ -15,10 +15,9 @@ mission:
 controller: hybrid-online   # leaves PI when the tactile input goes silent (contact unknown) and docks again after
 links:
   route: {tactile: can}
-  can:
-    interface: udp_multicast
-    faults:
-      - {name: tactile_bus_off, type: bus_off, trigger: {kind: time, t_s: 9.0}, end: {kind: duration, s: 0.5}}
+  can: {interface: udp_multicast}
+faults:   # on /fault/state with its start, end and frames_suppressed; fault_took_effect counts it
+  - {name: tactile_bus_off, target: can, type: bus_off, trigger: {kind: time, t_s: 9.0}, end: {kind: duration, s: 0.5}}
 checks:
   - {type: no_stale_contact_claim, max_age_s: 0.05}
   - {type: contact_established, before_s: 9}

@@ -141,3 +141,28 @@ def _explicit_section(n_states: int, seed: int, model: VehicleModel | None) -> d
         return {"explicit": {"error": str(exc)}}
     ratios = {k: v for k, v in ex.items() if k.startswith("ratio_vs_")}
     return {"explicit": ex, **ratios}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m controllers.hybrid.bench [--states N] [--seed S] [--verify N]``: the figures as JSON on
+    stdout (``hil bench controller`` runs this in its own process: the harness never imports controllers)."""
+    import argparse
+    import json
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m controllers.hybrid.bench")
+    p.add_argument("--states", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--verify", type=int, default=0)
+    args = p.parse_args(argv)
+    result = bench_online(args.states, args.seed)
+    if args.verify:
+        from controllers.hybrid.bench_explicit import verify_explicit
+
+        result["verify"] = verify_explicit(args.verify, args.seed)
+    sys.stdout.write(json.dumps(result) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

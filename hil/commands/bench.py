@@ -15,13 +15,16 @@ __all__ = ["register"]
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Run the chosen benchmark and print its figures (``--json``: plain JSON on stdout)."""
     if args.what == "controller":
-        from controllers.hybrid.bench import bench_online
+        # in the controller's own process: the harness never imports controllers (tests/test_imports.py)
+        import subprocess
 
-        result = bench_online(args.states, args.seed)
-        if args.verify:
-            from controllers.hybrid.bench_explicit import verify_explicit
-
-            result["verify"] = verify_explicit(args.verify, args.seed)
+        argv = ["--states", str(args.states), "--seed", str(args.seed), "--verify", str(args.verify)]
+        done = subprocess.run(
+            [sys.executable, "-m", "controllers.hybrid.bench", *argv], stdout=subprocess.PIPE, text=True
+        )
+        if done.returncode != 0:
+            return 1
+        result = json.loads(done.stdout)
     else:
         from hil.runner import run
         from hil.scenario import load_scenario

@@ -17,7 +17,7 @@ frames (DBC ``aerial_hil.dbc``):
 | tactile  | TACTILE_FRONT, TACTILE_BACK             |
 
 Every physics step that puts frames on CAN starts with HIL_TIME (the unwrap reference).
-CAN faults (``links.can.faults``) are declared in :mod:`faults.can`.
+CAN faults are faults like any other (``faults:``, target ``can``; :mod:`faults.can`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from faults.can import CanFaultCfg
 from hil.links.can import DEFAULT_GROUP, check_group
 from hil.links.link import parse_url
 
@@ -56,7 +55,6 @@ class CanBusCfg(_Model):
     interface: Literal["udp_multicast", "virtual", "socketcan"] = "udp_multicast"
     channel: str | None = None
     port: int = Field(default=0, ge=0, le=65535)
-    faults: list[CanFaultCfg] = []
 
     @model_validator(mode="after")
     def _group(self) -> CanBusCfg:
