@@ -82,8 +82,10 @@ def test_links_section_errors_are_one_clear_line() -> None:
         parse_scenario({**base, "links": {"can": {"channel": "ff02::1:aeb1"}}})
     with pytest.raises(ScenarioError, match=r"links\.can\.bitrate: unknown key \(expected one of: interface"):
         parse_scenario({**base, "links": {"can": {"bitrate": 500000}}})
-    with pytest.raises(ScenarioError, match=r"links\.can\.faults\.0"):
-        parse_scenario({**base, "links": {"can": {"faults": [{"type": "bus_of"}]}}})
+    with pytest.raises(ScenarioError, match=r"faults\.0.*unknown fault type 'bus_of' for target 'can'"):
+        parse_scenario(
+            {**base, "faults": [{"target": "can", "type": "bus_of", "trigger": {"kind": "time", "t_s": 1}}]}
+        )
     sc = parse_scenario({**base, "links": {"route": {"tactile": "can"}}})
     assert sc.links.can_channels() == ("tactile",) and sc.links.can.interface == "udp_multicast"
 
@@ -207,7 +209,7 @@ def test_bus_off_while_docked_passes_with_the_stale_rule_and_fails_a_controller_
     tmp_path: Path,
 ) -> None:
     sc = load_scenario(SCENARIOS / "dock_wall_can_busoff.yaml")
-    assert sc.links.can.faults[0].type == "bus_off"
+    assert (sc.faults[0].target, sc.faults[0].type) == ("can", "bus_off")
     path = write_scenario(tmp_path / "busoff.yaml", "dock_wall_can_busoff.yaml", duration_s=10.5, checks=[
         {"type": "no_stale_contact_claim", "max_age_s": 0.05},
         {"type": "contact_established", "before_s": 9},
@@ -241,7 +243,7 @@ def test_bus_off_while_docked_passes_with_the_stale_rule_and_fails_a_controller_
             assert all(d["mode_lon"] == 1.0 for t, d in internal if 9_520_000 <= t < 10_000_000)
         else:
             assert all(d["mode_lon"] == 1.0 for d in in_outage)
-        assert any("can fault tactile_bus_off (bus_off) started" in m for m in _logs(rec))
+        assert any("fault tactile_bus_off started: can bus_off" in m for m in _logs(rec))
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -250,13 +252,14 @@ def test_bus_off_while_docked_passes_with_the_stale_rule_and_fails_a_controller_
 
 def test_drop_stuck_error_frames_and_babble(tmp_path: Path) -> None:
     faults = [
-        {"name": "drop", "type": "drop", "messages": ["TACTILE_BACK"], "rate": 0.5,
+        {"name": "drop", "target": "can", "type": "drop", "params": {"messages": ["TACTILE_BACK"], "rate": 0.5},
          "trigger": {"kind": "time", "t_s": 0.5}, "end": {"kind": "duration", "s": 1.0}},
-        {"name": "stuck", "type": "stuck", "messages": ["ATTITUDE"],
+        {"name": "stuck", "target": "can", "type": "stuck", "params": {"messages": ["ATTITUDE"]},
          "trigger": {"kind": "time", "t_s": 1.6}, "end": {"kind": "duration", "s": 0.2}},
-        {"name": "errors", "type": "error_frames", "rate_hz": 100,
+        {"name": "errors", "target": "can", "type": "error_frames", "params": {"rate_hz": 100},
          "trigger": {"kind": "time", "t_s": 2.0}, "end": {"kind": "duration", "s": 0.5}},
-        {"name": "babble", "type": "babble", "message": "TACTILE_FRONT", "contact": True, "force_n": 5.0,
+        {"name": "babble", "target": "can", "type": "babble",
+         "params": {"message": "TACTILE_FRONT", "contact": True, "force_n": 5.0},
          "trigger": {"kind": "time", "t_s": 2.5}, "end": {"kind": "duration", "s": 1.0}},
     ]  # fmt: skip
     sc = write_scenario(
@@ -265,7 +268,8 @@ def test_drop_stuck_error_frames_and_babble(tmp_path: Path) -> None:
         duration_s=4,
         checks=[{"type": "max_tilt", "bound_deg": 5}, {"type": "no_stale_contact_claim"}],
         links={"route": {"attitude": "can", "imu": "can", "mocap": "can", "tactile": "can"},
-               "can": {"interface": "udp_multicast", "faults": faults}},
+               "can": {"interface": "udp_multicast"}},
+        faults=faults,
     )  # fmt: skip
     r = hil("run", str(sc), "--out", str(tmp_path), "-q")
     assert r.returncode == 0, r.stdout + r.stderr
@@ -288,8 +292,13 @@ def test_drop_stuck_error_frames_and_babble(tmp_path: Path) -> None:
     assert "tactile front: frame at" in node_log
     assert "'error_frames': 50" in node_log.split("CAN counters at exit:")[1]
     logs = _logs(rec)
-    assert any("can fault babble (babble) started" in m for m in logs)
-    assert any("'frames_suppressed'" in m and "drop" in m for m in logs)
+    assert any("fault babble started: can babble" in m for m in logs)
+    assert any("fault drop ended" in m and "frames_suppressed=" in m for m in logs)
+    state = {(d["fault"], d["event"]): d for _, d in read_json(rec, "/fault/state")}
+    for name, key in (("drop", "frames_suppressed"), ("stuck", "frames_altered"),
+                      ("errors", "error_frames_sent"), ("babble", "frames_babbled")):  # fmt: skip
+        assert state[(name, "start")]["started_s"] is not None
+        assert state[(name, "end")]["counters"][key] > 0 and state[(name, "end")]["took_effect"]
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from foxglove_schemas_protobuf.Log_pb2 import Log
 
 from hil.recording import read_json, read_proto, recover, summary
 from hil.runner import Runner, StartInfo
@@ -160,11 +161,16 @@ def test_garbage_on_both_ports_is_counted_logged_and_the_run_goes_on(tmp_path: P
     res = Runner(sc, tmp_path, on_start=on_start).run()
     assert done.wait(10)
     assert res.verdict.passed, res.verdict.reason
-    assert res.link_stats["rx_bad"] >= 20
+    # the sender is not the controller: the plant refuses its datagrams unparsed, counted per source
+    assert res.link_stats["rx_refused"] >= 20
+    assert sum(res.link_stats["refused_by_source"].values()) == res.link_stats["rx_refused"]
     raw = read_json(res.recording, "/bus/mavlink/raw")
-    assert sum(1 for _, m in raw if not m["ok"] and m["direction"] == "ctrl->plant") >= 20
+    assert not [m for _, m in raw if not m["ok"] and m["direction"] == "ctrl->plant"]
     logs = summary(res.recording).metadata["verdict"]["link_stats"]
-    assert json.loads(logs)["rx_bad"] >= 20
+    assert json.loads(logs)["rx_refused"] >= 20
+    assert (
+        sum("link: refusing frames from" in m.message for _, m in read_proto(res.recording, "/log", Log)) == 1
+    )
     internals = read_json(res.recording, "/ctrl/internal")
     assert internals[-1][1]["rejected_frames"] >= 20  # the controller counted its share
 
