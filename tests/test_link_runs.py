@@ -5,6 +5,7 @@ flood). Real MuJoCo, real controller processes, real pseudo-terminals and UDP so
 from __future__ import annotations
 
 import contextlib
+import base64
 import socket
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import yaml
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 
@@ -194,7 +196,12 @@ def test_a_foreign_socket_cannot_take_over_the_plant(tmp_path: Path) -> None:
 def test_dock_wall_signed_passes_and_a_spoofer_changes_nothing(tmp_path: Path) -> None:
     key = tmp_path / "key"
     key.write_text("a run's shared secret\n")
-    path = SCENARIOS / "dock_wall.yaml"
+    # dock_wall as shipped, with more wall time for the controller's start on a loaded machine
+    clock = {
+        **yaml.safe_load((SCENARIOS / "dock_wall.yaml").read_text()).get("clock", {}),
+        "startup_timeout_s": 180,
+    }
+    path = write_scenario(tmp_path / "dock_wall.yaml", "dock_wall.yaml", clock=clock)
     clean = Runner(load_scenario(path), tmp_path / "clean", signing_key=key, scenario_path=path).run()
     assert clean.verdict.passed, clean.verdict.reason
     res, spoofer = _attacked(path, tmp_path / "attacked", signing_key=key, scenario_path=path)
@@ -205,7 +212,8 @@ def test_dock_wall_signed_passes_and_a_spoofer_changes_nothing(tmp_path: Path) -
     assert summary(res.recording).metadata["run"]["signing"] == "on"
     assert "--signing-key" in summary(res.recording).metadata["run"]["controller_command"]
     raw = read_json(res.recording, "/bus/mavlink/raw")
-    assert all(m["data"][2] & 0x01 for _, m in raw[:50])  # frames on the wire are signed (incompat flag)
+    signed = [base64.b64decode(m["data"])[2] & 0x01 for _, m in raw[:50]]
+    assert all(signed)  # frames on the wire are signed (the incompat flag)
 
 
 def test_an_external_unit_signed_with_the_key_is_the_peer_and_unsigned_frames_are_refused(
