@@ -4,8 +4,8 @@ flood). Real MuJoCo, real controller processes, real pseudo-terminals and UDP so
 
 from __future__ import annotations
 
-import contextlib
 import base64
+import contextlib
 import socket
 import subprocess
 import sys
