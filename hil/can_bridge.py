@@ -24,7 +24,6 @@ import can
 
 from faults.base import RunView
 from faults.can import CanFaultSet
-from hil import topics
 from hil.checks import CheckResult
 from hil.links import protocol
 from hil.links.can import (
@@ -40,6 +39,7 @@ from hil.links.can import (
 )
 from hil.links.can_route import LinksCfg, NoStaleContactClaim
 from hil.links.frames import quat_to_euler
+from hil.record import topics
 from hil.scenario import ScenarioError
 
 if TYPE_CHECKING:

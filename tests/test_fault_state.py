@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from faults import spec as fs
-from hil.recording import read_json
+from hil.record import read_json
 from hil.runner import Runner
 from hil.scenario import load_scenario
 from tests.conftest import write_scenario

@@ -19,7 +19,7 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 
 from hil.links import protocol
 from hil.links.udp import MavlinkEndpoint
-from hil.recording import read_json, read_proto, summary
+from hil.record import read_json, read_proto, summary
 from hil.runner import Runner, RunResult, StartInfo
 from hil.scenario import load_scenario
 from tests.conftest import REPO, SCENARIOS, hil, write_scenario

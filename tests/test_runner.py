@@ -17,7 +17,7 @@ import pytest
 import yaml
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
-from hil.recording import read_json, read_proto, recover, summary
+from hil.record import read_json, read_proto, recover, summary
 from hil.runner import Runner, StartInfo
 from hil.scenario import load_scenario
 from tests.conftest import REPO, SCENARIOS, hil, write_scenario
