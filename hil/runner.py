@@ -391,8 +391,9 @@ class Runner:
         self, topic: str, t_us: int, payload: dict[str, Any], schema: tuple[str, dict[str, Any]] | None = None
     ) -> None:
         """A JSON message on ``topic`` at sim ``t_us``; ``schema`` (name, JSON schema) registers the topic the
-        first time (topics of the fixed set are registered at start)."""
-        assert self.rec is not None
+        first time (topics of the fixed set are registered at start). Before the run (no recording) a no-op."""
+        if self.rec is None:
+            return
         if schema is not None and topic not in self._decoded:
             self._decoded.add(topic)
             self.rec.register_json(topic, *schema)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from hil.links import protocol, udp
+from hil.links import mavlink as udp  # the codec the UDP endpoint uses
+from hil.links import protocol
 from hil.links.udp import MavlinkEndpoint
 
 
@@ -66,7 +67,7 @@ def test_fast_decoder_returns_what_pymavlink_returns() -> None:
             assert _nan_safe(_state(f)) == _nan_safe(_state(r))
             assert _nan_safe(f.to_dict()) == _nan_safe(r.to_dict())
             assert bytes(f.get_msgbuf()) == bytes(r.get_msgbuf())
-        got = ep._parse(data)
+        got = ep.parse(data)
         assert (
             [g.data for g in got] == frames and ep.stats.rx_messages == len(frames) and ep.stats.rx_bad == 0
         )
@@ -93,12 +94,12 @@ def test_bad_datagrams_take_the_pymavlink_path(where: str) -> None:
             bad[7] = 0xFE  # an id outside the fast set (and of the dialect)
         data = frames[0] + bytes(bad) + frames[2] + frames[3]
         assert udp._fast_decode(data) is None
-        got = ep._parse(data)
+        got = ep.parse(data)
         # exactly what the pymavlink path alone reports
         saved = udp._FAST
         udp._FAST = {}
         try:
-            want = ref_ep._parse(data)
+            want = ref_ep.parse(data)
         finally:
             udp._FAST = saved
         assert [(g.data, g.error, g.msg is None) for g in got] == [
