@@ -1,0 +1,31 @@
+name: hover_all_can
+description: Hover at 1 m for 10 s with all sensor frames over CAN (udp_multicast).
+seed: 1
+duration_s: 10
+start:
+  pos:
+  - 0.5
+  - 0.0
+  - 1.0
+mission:
+  hover: {}
+controller: baseline
+links:
+  route:
+    attitude: can
+    imu: can
+    mocap: can
+    tactile: can
+  can:
+    interface: udp_multicast
+checks:
+- type: final_position
+  tol_m: 0.05
+- type: position_rmse
+  bound_m: 0.03
+- type: max_tilt
+  bound_deg: 5
+- type: deadline_misses
+  max: 0
+clock:
+  startup_timeout_s: 180
