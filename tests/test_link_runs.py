@@ -173,24 +173,44 @@ def _attacked(sc_path: Path, out: Path, **kw: object) -> tuple[RunResult, _Spoof
     return res, spoofer
 
 
-def test_a_foreign_socket_cannot_take_over_the_plant(tmp_path: Path) -> None:
-    path = write_scenario(tmp_path / "h.yaml", duration_s=3)
-    clean = Runner(load_scenario(path), tmp_path / "clean").run()
+@pytest.fixture(scope="module")
+def takeover(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunResult, RunResult, _Spoofer, StartInfo]:
+    """A clean hover, and the same hover with a hostile local socket spoofing from before the start."""
+    tmp = tmp_path_factory.mktemp("takeover")
+    path = write_scenario(tmp / "h.yaml", duration_s=3)
+    clean = Runner(load_scenario(path), tmp / "clean").run()
     seen: list[StartInfo] = []
-    res, spoofer = _attacked(path, tmp_path / "attacked", on_start=seen.append)
-    assert spoofer.sent > 100
+    res, spoofer = _attacked(path, tmp / "attacked", on_start=seen.append)
+    assert spoofer.sent > 100 and seen
     assert res.verdict.passed, res.verdict.reason
-    # the pre-start HEARTBEAT did not make the spoofer the peer
-    assert seen and seen[0].controller_addr is not None
-    assert f"{seen[0].controller_addr[0]}:{seen[0].controller_addr[1]}" != spoofer.source
-    # refused, counted per source, logged once, never recorded as setpoints or controller internals
+    return clean, res, spoofer, seen[0]
+
+
+def test_a_heartbeat_before_the_controller_does_not_make_a_stranger_the_peer(
+    takeover: tuple[RunResult, RunResult, _Spoofer, StartInfo],
+) -> None:
+    _, res, spoofer, info = takeover
+    assert info.controller_addr is not None
+    assert f"{info.controller_addr[0]}:{info.controller_addr[1]}" != spoofer.source
+    # refused, counted per source, logged once
     assert res.link_stats["refused_by_source"][spoofer.source] == res.link_stats["rx_refused"] > 100
     assert sum(f"refusing frames from {spoofer.source}" in m for m in _logs(res.recording)) == 1
+
+
+def test_setpoints_from_a_foreign_socket_are_not_applied(
+    takeover: tuple[RunResult, RunResult, _Spoofer, StartInfo],
+) -> None:
+    clean, res, _, _ = takeover
+    assert len(read_json(res.recording, "/ctrl/setpoint")) == 150  # one per tick: the controller's
+    assert _truth(res.recording) == _truth(clean.recording)  # the vehicle flew exactly as without them
+
+
+def test_internals_from_a_foreign_socket_are_not_recorded_as_the_controllers(
+    takeover: tuple[RunResult, RunResult, _Spoofer, StartInfo],
+) -> None:
+    _, res, _, _ = takeover
     internals = read_json(res.recording, "/ctrl/internal")
     assert len(internals) == 150 and all(d["est_x"] != 99.0 for _, d in internals)
-    assert len(read_json(res.recording, "/ctrl/setpoint")) == 150
-    # the vehicle flew exactly as without the spoofer
-    assert _truth(res.recording) == _truth(clean.recording)
 
 
 def test_dock_wall_signed_passes_and_a_spoofer_changes_nothing(tmp_path: Path) -> None:
