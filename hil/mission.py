@@ -245,6 +245,18 @@ class Mission:
             return None
         return self.path_t0 + float(sum(self._piece_s))
 
+    def end_s(self) -> float | None:
+        """Sim time (s) at which the reference stops moving: the last waypoint reached, the dock's CoG
+        reference at the surface, or the in-contact path finished; None for a hover."""
+        if self.waypoints is not None:
+            assert self.sc.mission.waypoints is not None
+            return _length(self.waypoints) / self.sc.mission.waypoints.speed_m_s
+        if self.path_yz is not None:
+            return self.path_end_s()
+        if self.dock is not None:
+            return self.via_s + self.dock.settle_s + self.approach_s
+        return None
+
     def final_position(self) -> np.ndarray:
         """The reference position at the end of the run."""
         return self.reference(self.sc.duration_s).pos

@@ -2,19 +2,56 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 
 from faults.spec import DockedWithin, EstimatorError, FaultSpec, FaultTookEffect
 from hil.errors import InputError
 from hil.excitation import ExcitationCfg
 from hil.links.can_route import LinksCfg, NoStaleContactClaim
 
-Vec3 = tuple[float, float, float]
+__all__ = [
+    "DAY_S",
+    "HERSHEY_FONTS",
+    "MISSION_KINDS",
+    "CheckCfg",
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "parse_scenario",
+]
+
+DAY_S = 86_400.0  # longest duration any key may give (s): a run, a wait, a trigger time
+COORD_LIMIT_M = 1_000.0  # |world coordinate| (m): the harness simulates a site, not a continent
+NUMBER_LIMIT = 1e9  # |any number| in the file, also in keys validated outside this module (faults, links)
+MAX_DEPTH = 16  # nesting of mappings and lists in the YAML document
+MAX_ITEMS = 10_000  # entries of one list or mapping
+MAX_STRING = 4_096  # characters of one string
+MAX_PHYSICS_HZ = 100_000.0  # the physics step must stay a whole number of microseconds (>= 10 us)
+
+#: HersheyFonts().default_font_names of Hershey-Fonts 2.1 (tests/test_scenario_bounds.py keeps it current)
+HERSHEY_FONTS = (
+    "futural", "astrology", "cursive", "cyrilc_1", "cyrillic", "futuram", "gothgbt", "gothgrt",
+    "gothiceng", "gothicger", "gothicita", "gothitt", "greek", "greekc", "greeks", "japanese", "markers",
+    "mathlow", "mathupp", "meteorology", "music", "rowmand", "rowmans", "rowmant", "scriptc", "scripts",
+    "symbolic", "timesg", "timesi", "timesib", "timesr", "timesrb",
+)  # fmt: skip
+
+#: a command line or a file path: printable, no control characters
+Command = Annotated[
+    str, StringConstraints(min_length=1, max_length=MAX_STRING, pattern=r"^[^\x00-\x1f\x7f]*$")
+]
+Coord = Annotated[float, Field(ge=-COORD_LIMIT_M, le=COORD_LIMIT_M)]
+Vec3 = tuple[Coord, Coord, Coord]
+Seconds = Annotated[float, Field(ge=0, le=DAY_S)]
+#: a name that becomes part of a file name: no path separators, no control characters, bounded length
+NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.+-]{0,63}$"
+Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
 
 
 class ScenarioError(InputError):
@@ -22,28 +59,29 @@ class ScenarioError(InputError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: every float key is finite (.inf and .nan in YAML are input errors)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class WallCfg(_Model):
     """A flat wall; its surface is the plane x = x_m (world), outward normal -x."""
 
-    x_m: float = 2.0
-    width_m: float = Field(6.0, gt=0)
-    height_m: float = Field(4.0, gt=0)
-    friction: float = Field(0.3, ge=0)
+    x_m: Coord = 2.0
+    width_m: float = Field(6.0, gt=0, le=100)
+    height_m: float = Field(4.0, gt=0, le=100)
+    friction: float = Field(0.3, ge=0, le=10)
 
 
 class PipeWallCfg(_Model):
     """A boiler pipe-wall: ``count`` vertical tubes side by side whose front line is the plane x = x_m
     (world), centred on y = 0; rougher than a painted wall (``friction``)."""
 
-    x_m: float = 2.0
-    tube_radius_m: float = Field(0.03, gt=0)
-    pitch_m: float = Field(0.065, gt=0)
-    count: int = Field(9, ge=1)
-    height_m: float = Field(3.0, gt=0)
-    friction: float = Field(0.6, ge=0)
+    x_m: Coord = 2.0
+    tube_radius_m: float = Field(0.03, gt=0, le=1)
+    pitch_m: float = Field(0.065, gt=0, le=2)
+    count: int = Field(9, ge=1, le=200)
+    height_m: float = Field(3.0, gt=0, le=100)
+    friction: float = Field(0.6, ge=0, le=10)
 
 
 class ObstacleCfg(_Model):
@@ -51,8 +89,12 @@ class ObstacleCfg(_Model):
     added on every side as its guard polyhedron (the paper's P_o, larger than the obstacle)."""
 
     center: Vec3
-    half_size: Vec3
-    guard_margin_m: float = Field(0.35, ge=0)
+    half_size: tuple[
+        Annotated[float, Field(gt=0, le=100)],
+        Annotated[float, Field(gt=0, le=100)],
+        Annotated[float, Field(gt=0, le=100)],
+    ]
+    guard_margin_m: float = Field(0.35, ge=0, le=10)
 
 
 class WorldCfg(_Model):
@@ -60,7 +102,7 @@ class WorldCfg(_Model):
 
     wall: WallCfg | None = WallCfg()
     pipe_wall: PipeWallCfg | None = None
-    obstacles: list[ObstacleCfg] = []
+    obstacles: list[ObstacleCfg] = Field([], max_length=100)
 
     @model_validator(mode="after")
     def _one_surface(self) -> WorldCfg:
@@ -72,16 +114,25 @@ class WorldCfg(_Model):
 class VehicleCfg(_Model):
     """Overrides of the emulated vehicle (hil.plant.VehicleParams); omitted keys keep their defaults."""
 
-    mass_kg: float | None = Field(None, gt=0)
-    rotor_tau_up_s: float | None = Field(None, ge=0)
-    rotor_tau_down_s: float | None = Field(None, ge=0)
-    rotor_max_thrust_n: float | None = Field(None, gt=0)
-    drag_per_s: Vec3 | None = None
+    mass_kg: float | None = Field(None, ge=0.05, le=50)
+    rotor_tau_up_s: float | None = Field(None, ge=0, le=1)
+    rotor_tau_down_s: float | None = Field(None, ge=0, le=1)
+    rotor_max_thrust_n: float | None = Field(None, gt=0, le=1000)
+    drag_per_s: (
+        tuple[
+            Annotated[float, Field(ge=0, le=100)],
+            Annotated[float, Field(ge=0, le=100)],
+            Annotated[float, Field(ge=0, le=100)],
+        ]
+        | None
+    ) = None
 
 
 class StartCfg(_Model):
+    """Initial CoG position (world, m) and yaw (deg, about world +z)."""
+
     pos: Vec3 = (0.5, 0.0, 1.0)
-    yaw_deg: float = 0.0
+    yaw_deg: float = Field(0.0, ge=-360, le=360)
 
 
 class HoverMission(_Model):
@@ -98,10 +149,10 @@ class DockMission(_Model):
     the last one."""
 
     approach_speed_m_s: float = Field(0.25, gt=0, le=1.5)
-    push_past_m: float = Field(0.05, ge=0)
-    settle_s: float = Field(1.0, ge=0)
-    force_schedule: list[tuple[float, float]] = []
-    via: list[Vec3] = []
+    push_past_m: float = Field(0.05, ge=0, le=0.5)
+    settle_s: Seconds = 1.0
+    force_schedule: list[tuple[Seconds, Annotated[float, Field(ge=0, le=20)]]] = Field([], max_length=1000)
+    via: list[Vec3] = Field([], max_length=1000)
     via_speed_m_s: float = Field(0.3, gt=0, le=1.5)
 
 
@@ -110,12 +161,19 @@ class ScanMission(_Model):
     horizontal lines ``line_spacing_m`` apart at ``speed_m_s``, pressing with ``force_n``."""
 
     dock: DockMission = DockMission()
-    y_m: tuple[float, float] = (0.5, -0.5)
-    z_m: tuple[float, float] = (1.3, 0.7)
-    line_spacing_m: float = Field(0.15, gt=0)
+    y_m: tuple[Coord, Coord] = (0.5, -0.5)
+    z_m: tuple[Coord, Coord] = (1.3, 0.7)
+    line_spacing_m: float = Field(0.15, ge=0.005, le=10)
     speed_m_s: float = Field(0.1, gt=0, le=0.5)
-    force_n: float = Field(0.5, ge=0)
-    dwell_s: float = Field(2.0, ge=0)
+    force_n: float = Field(0.5, ge=0, le=20)
+    dwell_s: Seconds = 2.0
+
+    @model_validator(mode="after")
+    def _lines(self) -> ScanMission:
+        n = abs(self.z_m[1] - self.z_m[0]) / self.line_spacing_m
+        if n > 1000:
+            raise ValueError(f"z_m over line_spacing_m gives {n:.0f} scan lines (expected at most 1000)")
+        return self
 
 
 class WriteMission(_Model):
@@ -124,30 +182,46 @@ class WriteMission(_Model):
     runs towards world -y, i.e. left to right as seen from the vehicle). The pen stays on the surface
     between strokes (a contact pen cannot lift without undocking); ink there is part of the reference."""
 
-    text: str = Field(min_length=1)
+    text: str = Field(min_length=1, max_length=200)
     dock: DockMission = DockMission()
-    origin: tuple[float, float] = (0.45, 0.85)
-    height_m: float = Field(0.3, gt=0)
-    font: str = "futural"
+    origin: tuple[Coord, Coord] = (0.45, 0.85)
+    height_m: float = Field(0.3, ge=0.01, le=5)
+    font: Literal[HERSHEY_FONTS] = "futural"  # type: ignore[valid-type]
     speed_m_s: float = Field(0.06, gt=0, le=0.5)
-    force_n: float = Field(0.5, ge=0)
-    dwell_s: float = Field(2.0, ge=0)
+    force_n: float = Field(0.5, ge=0, le=20)
+    dwell_s: Seconds = 2.0
+
+    @model_validator(mode="after")
+    def _glyphs(self) -> WriteMission:
+        from HersheyFonts import HersheyFonts
+
+        f = HersheyFonts()
+        f.load_default_font(self.font)
+        missing = [ch for ch in dict.fromkeys(self.text) if ch not in f.all_glyphs]
+        if missing:
+            raise ValueError(
+                f"text: {''.join(missing)!r} not in the glyph set of font {self.font!r} "
+                f"(it has {len(f.all_glyphs)} glyphs, e.g. printable ASCII)"
+            )
+        if not self.text.strip():
+            raise ValueError("text: only spaces, nothing to write")
+        return self
 
 
 class SlideMission(_Model):
     """Dock, then slide along the surface through the (y, z) ``waypoints`` (world, m) in contact."""
 
     dock: DockMission = DockMission()
-    waypoints: list[tuple[float, float]] = Field(min_length=1)
+    waypoints: list[tuple[Coord, Coord]] = Field(min_length=1, max_length=10_000)
     speed_m_s: float = Field(0.08, gt=0, le=0.5)
-    force_n: float = Field(0.5, ge=0)
-    dwell_s: float = Field(2.0, ge=0)
+    force_n: float = Field(0.5, ge=0, le=20)
+    dwell_s: Seconds = 2.0
 
 
 class WaypointMission(_Model):
     """Fly through CoG ``waypoints`` (world, m) at ``speed_m_s``, then hold the last one."""
 
-    waypoints: list[Vec3] = Field(min_length=1)
+    waypoints: list[Vec3] = Field(min_length=1, max_length=10_000)
     speed_m_s: float = Field(0.3, gt=0, le=1.5)
 
 
@@ -178,40 +252,61 @@ class GcsCfg(_Model):
     lockstep run's speed (1 = real time) so a GCS can follow."""
 
     port: int | None = Field(14550, ge=0, le=65535)
-    wait_s: float = Field(0.0, ge=0)
-    max_rtf: float | None = Field(None, gt=0)
+    wait_s: float = Field(0.0, ge=0, le=3600)
+    max_rtf: float | None = Field(None, ge=0.01, le=1000)
 
 
 class ClockCfg(_Model):
     """``lockstep``: the plant waits for every answer (deterministic); ``realtime``: paced to the wall clock."""
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
-    deadline_s: float = Field(2.0, gt=0)
-    startup_timeout_s: float = Field(30.0, gt=0)
-    compute_delay_us: int = Field(1000, ge=0)
+    deadline_s: float = Field(2.0, gt=0, le=3600)
+    startup_timeout_s: float = Field(30.0, gt=0, le=3600)
+    compute_delay_us: int = Field(1000, ge=0, le=1_000_000)
+
+
+Rate = Annotated[float, Field(ge=0.1, le=MAX_PHYSICS_HZ)]
 
 
 class RatesCfg(_Model):
-    physics_hz: float = Field(1000.0, gt=0)
-    control_hz: float = Field(50.0, gt=0)
-    attitude_hz: float = Field(250.0, gt=0)
-    imu_hz: float = Field(250.0, gt=0)
-    mocap_hz: float = Field(100.0, gt=0)
-    tactile_hz: float = Field(100.0, gt=0)
-    truth_hz: float = Field(100.0, gt=0)
+    """Rates (Hz). The physics step is a whole number of microseconds, and every other rate's period is
+    a whole multiple of it (the plant publishes frames only at physics steps)."""
+
+    physics_hz: Rate = 1000.0
+    control_hz: Rate = 50.0
+    attitude_hz: Rate = 250.0
+    imu_hz: Rate = 250.0
+    mocap_hz: Rate = 100.0
+    tactile_hz: Rate = 100.0
+    truth_hz: Rate = 100.0
+
+    @model_validator(mode="after")
+    def _divide(self) -> RatesCfg:
+        step = 1e6 / self.physics_hz
+        if abs(step - round(step)) > 1e-6:
+            raise ValueError(f"physics_hz: {self.physics_hz:g} Hz is not a whole number of microseconds")
+        for name, hz in self.model_dump().items():
+            period = round(1e6 / hz)
+            if abs(1e6 / hz - period) > 1e-6 or period % round(step):
+                raise ValueError(
+                    f"{name}: {hz:g} Hz is not a whole multiple of the physics step ({round(step)} us)"
+                )
+        return self
 
 
 class NoiseCfg(_Model):
-    mocap_pos_m: float = Field(0.0005, ge=0)
-    mocap_att_rad: float = Field(0.001, ge=0)
-    attitude_rad: float = Field(0.001, ge=0)
-    gyro_rad_s: float = Field(0.005, ge=0)
-    accel_m_s2: float = Field(0.05, ge=0)
-    tactile_n: float = Field(0.01, ge=0)
+    """Standard deviations of the white sensor noise."""
+
+    mocap_pos_m: float = Field(0.0005, ge=0, le=1)
+    mocap_att_rad: float = Field(0.001, ge=0, le=1)
+    attitude_rad: float = Field(0.001, ge=0, le=1)
+    gyro_rad_s: float = Field(0.005, ge=0, le=10)
+    accel_m_s2: float = Field(0.05, ge=0, le=100)
+    tactile_n: float = Field(0.01, ge=0, le=10)
 
 
 class _Check(_Model):
-    name: str | None = None
+    name: Name | None = None
 
 
 class FinalPosition(_Check):
@@ -380,23 +475,23 @@ CheckCfg = Annotated[
 class Scenario(_Model):
     """One HIL scenario: world, vehicle, start, mission, controller, clock, rates, duration, seed, checks."""
 
-    name: str
-    description: str = ""
-    seed: int = 0
-    duration_s: float = Field(gt=0)
+    name: Name
+    description: str = Field("", max_length=MAX_STRING)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    duration_s: float = Field(gt=0, le=DAY_S)
     world: WorldCfg = WorldCfg()
     vehicle: VehicleCfg = VehicleCfg()
     start: StartCfg = StartCfg()
     mission: MissionCfg
-    controller: str | list[str] = "baseline"
+    controller: Command | list[Command] = "baseline"
     # VehicleModel overrides (YAML, e.g. from `hil identify`) passed as --model to built-in controllers;
     # a relative path is resolved against the scenario file's directory.
-    controller_model: str | None = None
+    controller_model: Command | None = None
     clock: ClockCfg = ClockCfg()
     rates: RatesCfg = RatesCfg()
     noise: NoiseCfg = NoiseCfg()
-    checks: list[CheckCfg] = []
-    faults: list[FaultSpec] = []  # faults.spec: target, type, trigger, end, params
+    checks: list[CheckCfg] = Field([], max_length=100)
+    faults: list[FaultSpec] = Field([], max_length=100)  # faults.spec: target, type, trigger, end, params
     gcs: GcsCfg = GcsCfg()
     links: LinksCfg = LinksCfg()  # per-channel routing (mavlink/can) and the CAN bus (hil.links.can_route)
     excitation: ExcitationCfg | None = None  # identification chirps on the attitude references
@@ -408,15 +503,31 @@ def _describe(err: dict[str, Any], root: type[BaseModel]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         parent = _model_at(root, loc[:-1])
-        valid = ", ".join(parent.model_fields) if parent else "?"
-        return f"{key}: unknown key (expected one of: {valid})"
+        valid = list(parent.model_fields) if parent else []
+        close = difflib.get_close_matches(str(loc[-1]), valid, n=1, cutoff=0.6) if loc else []
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        return f"{key}: unknown key ({hint}expected one of: {', '.join(valid) or '?'})"
     if kind == "missing":
         return f"{key}: required key is missing"
     if kind == "union_tag_invalid":
         return f"{key}: {err['msg']}"
+    if kind == "string_pattern_mismatch":
+        what = (
+            "a name of at most 64 letters, digits and _ . + - (no path separators, spaces or control characters)"
+            if err.get("ctx", {}).get("pattern") == NAME_PATTERN
+            else "text without control characters"
+        )
+        return f"{key}: expected {what} (got {_short(err.get('input'))})"
+    if kind == "value_error":  # our own validators: the message already says what was expected
+        return f"{key}: {err['msg'].removeprefix('Value error, ')}"
     got = err.get("input")
-    got_s = "" if isinstance(got, dict | list) else f" (got {got!r})"
+    got_s = "" if isinstance(got, dict | list) else f" (got {_short(got)})"
     return f"{key}: {err['msg']}{got_s}"
+
+
+def _short(value: Any) -> str:
+    r = repr(value)
+    return r if len(r) <= 80 else r[:77] + "..."
 
 
 def _model_at(root: type[BaseModel], loc: list[Any]) -> type[BaseModel] | None:
@@ -447,16 +558,93 @@ _CHECK_TYPES: dict[str, type[BaseModel]] = {
 }
 
 
+def _check_shape(data: Any) -> str | None:
+    """The first place where the parsed YAML is deeper, longer or stranger than any scenario can be."""
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:
+        node, key, depth = stack.pop()
+        where = key or "(top level)"
+        if depth > MAX_DEPTH:
+            return f"{where}: nested deeper than {MAX_DEPTH} levels"
+        if isinstance(node, dict):
+            if len(node) > MAX_ITEMS:
+                return f"{where}: {len(node)} keys (expected at most {MAX_ITEMS})"
+            for k, v in node.items():
+                if not isinstance(k, str):
+                    return f"{where}: key {_short(k)} is not a string"
+                stack.append((v, f"{key}.{k}" if key else k, depth + 1))
+        elif isinstance(node, list):
+            if len(node) > MAX_ITEMS:
+                return f"{where}: {len(node)} entries (expected at most {MAX_ITEMS})"
+            stack.extend((v, f"{key}.{i}", depth + 1) for i, v in enumerate(node))
+        elif isinstance(node, str) and len(node) > MAX_STRING:
+            return f"{where}: a string of {len(node)} characters (expected at most {MAX_STRING})"
+        elif isinstance(node, float | int) and not isinstance(node, bool):
+            if not math.isfinite(node):
+                return f"{where}: {node} is not a finite number"
+            if abs(node) > NUMBER_LIMIT:
+                return f"{where}: {_short(node)} is out of range (expected |value| <= {NUMBER_LIMIT:g})"
+    return None
+
+
+def _check_durations(model: BaseModel, key: str = "") -> str | None:
+    """Every ``*_s`` number anywhere in the validated model (faults, links, excitation too) is <= a day."""
+    for name, value in model:
+        k = f"{key}.{name}" if key else name
+        items = list(enumerate(value)) if isinstance(value, list | tuple) else [(None, value)]
+        for i, v in items:
+            kk = k if i is None else f"{k}.{i}"
+            if isinstance(v, BaseModel):
+                err = _check_durations(v, kk)
+                if err:
+                    return err
+            elif (
+                name.endswith("_s")
+                and isinstance(v, float | int)
+                and not isinstance(v, bool)
+                and math.isfinite(v)
+                and v > DAY_S
+            ):
+                return f"{kk}: {v:g} s is longer than a day (expected at most {DAY_S:g} s)"
+    return None
+
+
+def _check_mission(sc: Scenario) -> str | None:
+    """The mission's path (approach, waypoints, in-contact path) must end within ``duration_s``."""
+    from hil.mission import Mission  # imports the plant (MuJoCo): only once the keys have validated
+
+    try:
+        m = Mission(sc)
+    except ValueError as exc:
+        return f"mission: {exc}"
+    end = m.end_s()
+    kind = next(k for k in MISSION_KINDS if getattr(sc.mission, k) is not None)
+    if end is not None and end > sc.duration_s:
+        return (
+            f"duration_s: {sc.duration_s:g} s ends before the {kind} mission's path, which ends at "
+            f"{end:.1f} s (expected duration_s >= {math.ceil(end * 10) / 10:g})"
+        )
+    return None
+
+
 def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     """Validate already-parsed YAML ``data``; raises ScenarioError with one line on bad input."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: top level: expected a mapping of keys, got {type(data).__name__}")
+    shape = _check_shape(data)
+    if shape:
+        raise ScenarioError(f"{source}: {shape}")
     try:
-        return Scenario.model_validate(data)
+        sc = Scenario.model_validate(data)
     except ValidationError as exc:
-        errs = exc.errors()
+        # An unknown key first: a misspelt key also makes its correct spelling "missing".
+        errs = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
         more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
         raise ScenarioError(f"{source}: {_describe(dict(errs[0]), Scenario)}{more}") from None
+    err = _check_durations(sc) or _check_mission(sc)
+    if err:
+        raise ScenarioError(f"{source}: {err}")
+    return sc
 
 
 def load_scenario(path: Path | str) -> Scenario:
@@ -472,6 +660,8 @@ def load_scenario(path: Path | str) -> Scenario:
         ) from None
     try:
         data = yaml.safe_load(text)
+    except RecursionError:
+        raise ScenarioError(f"{p}: nested deeper than {MAX_DEPTH} levels") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark else "?"

@@ -2,7 +2,7 @@
 name: wall_scan
 description: Dock on a flat wall and scan a 1.0 m x 0.6 m area in contact, pressing 0.5 N.
 seed: 3
-duration_s: 62
+duration_s: 70
 world:
   wall: {x_m: 2.312}
 start: {pos: [0.5, 0.5, 1.3]}

@@ -20,7 +20,7 @@ def test_shipped_scenarios_load(path: Path) -> None:
     [
         (
             {**MINIMAL, "duraton_s": 3},
-            "duraton_s: unknown key (expected one of: name, description, seed, duration_s",
+            "duraton_s: unknown key (did you mean 'duration_s'? expected one of: name, description, seed, duration_s",
         ),
         ({**MINIMAL, "duration_s": "long"}, "duration_s: Input should be a valid number"),
         (

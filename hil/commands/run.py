@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from rich.console import Console
 from rich.table import Table
 
+from hil.errors import InputError
 from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
@@ -19,6 +20,11 @@ if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every f
 __all__ = ["register"]
 
 EXIT_PASS = 0
+
+
+def _rtf(sim_s: float, wall_s: float) -> str:
+    """Real-time factor sim/wall as shown; "n/a" when no sim time passed (a run that died at t = 0)."""
+    return f"{sim_s / wall_s:.1f}x" if sim_s > 0 and wall_s > 0 else "n/a"
 
 
 def _print_result(console: Console, res: RunResult) -> None:
@@ -33,7 +39,8 @@ def _print_result(console: Console, res: RunResult) -> None:
     colour = "green" if res.verdict.passed else "red"
     console.print(
         f"[{colour}]{'PASS' if res.verdict.passed else 'FAIL'}[/]: {res.verdict.reason}\n"
-        f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, real-time factor {res.realtime_factor:.1f}x "
+        f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, "
+        f"real-time factor {_rtf(res.sim_time_s, res.loop_wall_s)} "
         f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
         f"recording: {res.recording}"
     )
@@ -89,11 +96,42 @@ def _announce_gcs(info: StartInfo) -> None:
 
 
 def _passthrough(args: argparse.Namespace) -> list[str]:
+    """The flags every parallel ``hil run`` gets (each binds its own ports: a fixed GCS port is refused)."""
     out = ["--out", args.out]
-    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
+    for flag, value in (
+        ("--seed", args.seed),
+        ("--clock", args.clock),
+        ("--controller", args.controller),
+        ("--gcs-port", args.gcs_port),
+        ("--gcs-wait", args.gcs_wait),
+    ):
         if value is not None:
             out += [flag, str(value)]
     return out
+
+
+def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]]) -> None:
+    """Flag values argparse's types let through; InputError (exit 2, one line) for the first bad one."""
+    if args.seed is not None and not 0 <= args.seed <= 2**63 - 1:
+        raise InputError(f"--seed: {args.seed} is out of range (expected an integer 0 .. 2**63-1)")
+    if args.jobs < 1:
+        raise InputError(f"--jobs: {args.jobs} (expected a number of parallel runs >= 1)")
+    if args.gcs_port is not None and not 0 <= args.gcs_port <= 65535:
+        raise InputError(f"--gcs-port: {args.gcs_port} (expected a UDP port 0 .. 65535; 0 picks a free one)")
+    if args.gcs_wait is not None and not 0 <= args.gcs_wait <= 3600:
+        raise InputError(f"--gcs-wait: {args.gcs_wait} (expected wall seconds 0 .. 3600)")
+    if args.jobs > 1 and len(scenarios) > 1 and args.gcs_port:
+        raise InputError(
+            f"--gcs-port {args.gcs_port}: {len(scenarios)} runs in parallel cannot share one UDP port "
+            "(use --gcs-port 0: each run binds a free one and names it on its /log)"
+        )
+    from hil.runner import controller_command
+
+    for path, sc in scenarios:  # the check a run makes, before any run starts or writes a file
+        try:
+            controller_command(args.controller or sc.controller, "udp:127.0.0.1:0", Path("controller.json"))
+        except InputError as exc:
+            raise InputError(f"--{exc}" if args.controller else f"{path}: {exc}") from None
 
 
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
@@ -103,6 +141,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
     scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    _check_flags(args, scenarios)
     from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
     wall0 = time.monotonic()
@@ -111,7 +150,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
 
         def done(e: SuiteEntry) -> None:
             mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
-            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
+            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
 
         entries = run_parallel(paths, args.jobs, _passthrough(args), done)
     else:
@@ -131,13 +170,13 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
                 e.reason,
                 f"{e.sim_time_s:.1f}",
                 f"{e.wall_time_s:.1f}",
-                f"{e.realtime_factor:.1f}",
+                _rtf(e.sim_time_s, e.wall_time_s),
             )
         console.print(t)
         sim = sum(e.sim_time_s for e in entries)
         console.print(
             f"suite: {len(entries)} scenarios, {sum(e.passed for e in entries)} passed, sim {sim:.1f} s, "
-            f"wall {wall:.1f} s, real-time factor {sim / wall:.1f}x (--jobs {args.jobs})"
+            f"wall {wall:.1f} s, real-time factor {_rtf(sim, wall)} (--jobs {args.jobs})"
         )
     if args.junit:
         write_junit(entries, Path(args.junit))
