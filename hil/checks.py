@@ -17,6 +17,8 @@ import numpy as np
 from faults.spec import FAULT_CHECKS
 from hil import scenario as sc
 
+__all__ = ["BOUNDS", "CheckResult", "Trace", "Verdict", "evaluate", "not_evaluated", "verdict"]
+
 
 @dataclass
 class Trace:
@@ -61,7 +63,10 @@ class Trace:
 
 @dataclass(frozen=True)
 class CheckResult:
-    """One check's outcome: measured value and bound in ``unit``; ``passed``; a one-line detail."""
+    """One check's outcome: measured value and bound in ``unit``; ``passed``; a one-line detail.
+
+    ``evaluated`` is False when the run gave the check nothing to measure (it died at t = 0 or before its
+    loop started): the bound is kept, ``measured`` is NaN and the check does not pass."""
 
     name: str
     measured: float
@@ -69,6 +74,7 @@ class CheckResult:
     passed: bool
     unit: str = ""
     detail: str = ""
+    evaluated: bool = True
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -89,6 +95,40 @@ class Verdict:
     @property
     def exit_code(self) -> int:
         return 0 if self.passed else 1
+
+
+#: check config type -> (the key holding its bound, unit); what a check shows when it cannot be evaluated
+BOUNDS: dict[type, tuple[str, str]] = {
+    sc.FinalPosition: ("tol_m", "m"),
+    sc.MaxTilt: ("bound_deg", "deg"),
+    sc.DeadlineMisses: ("max", "ticks"),
+    sc.ContactEstablished: ("before_s", "s"),
+    sc.ContactSpeed: ("max_m_s", "m/s"),
+    sc.DockedFor: ("min_s", "s"),
+    sc.NoRebound: ("max_gap_m", "m"),
+    sc.MinForceInContact: ("bound_n", "N"),
+    sc.MaxPitchInContact: ("bound_rad", "rad"),
+    sc.PositionRmse: ("bound_m", "m"),
+    sc.ForceRmse: ("bound_n", "N"),
+    sc.ContactFraction: ("min", ""),
+    sc.TrackingRmse: ("bound_m", "m"),
+    sc.InkRmse: ("bound_m", "m"),
+    sc.NoPenetration: ("bound_m", "m"),
+    sc.Rebounded: ("min_gap_m", "m"),
+    sc.Corridor: ("bound_m", "m"),
+}
+MIN_SAMPLES = 2  # a trace with fewer samples (a run that ended at t = 0) measures nothing
+
+
+def not_evaluated(c: Any, why: str) -> CheckResult:
+    """The result of check config ``c`` when nothing could be measured: its bound and unit, not a pass."""
+    key, unit = BOUNDS.get(type(c), ("", ""))
+    for k in ("bound_m", "max", "within_s", "max_age_s") if not key else ():
+        if hasattr(c, k):  # fault and CAN checks (faults.spec, hil.links.can_route)
+            key, unit = k, {"bound_m": "m", "within_s": "s", "max_age_s": "s"}.get(k, "")
+            break
+    bound = float(getattr(c, key)) if key else math.nan
+    return CheckResult(c.name or c.type, math.nan, bound, False, unit, f"not evaluated: {why}", False)
 
 
 def _contact(a: dict[str, np.ndarray]) -> np.ndarray:
@@ -312,8 +352,9 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
     if trace.faults is not None:  # a run with faults always checks that they took effect
         checks = trace.faults.with_implicit_checks(checks)
     a = trace.arrays()
-    if not len(a["t"]):
-        return [_result(c.name or c.type, math.nan, math.nan, False, "", "no samples") for c in checks]
+    if len(a["t"]) < MIN_SAMPLES:
+        why = "the run ended before sim time advanced" if len(a["t"]) else "the run never started its loop"
+        return [not_evaluated(c, why) for c in checks]
     table: dict[type, Callable[[Any, dict[str, np.ndarray]], CheckResult]] = {
         sc.MaxTilt: _max_tilt,
         sc.ContactEstablished: _contact_established,
@@ -358,6 +399,8 @@ def verdict(results: list[CheckResult], run_error: str | None) -> Verdict:
     if run_error:
         return Verdict(False, run_error, results)
     for r in results:
+        if not r.evaluated:
+            return Verdict(False, f"check {r.name} {r.detail}", results)
         if not r.passed:
             return Verdict(
                 False,

@@ -88,7 +88,7 @@ class RunResult:
     @property
     def realtime_factor(self) -> float:
         """Sim time over the wall time of the simulated loop (start-up and shut-down excluded)."""
-        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else math.inf
+        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else 0.0  # 0: the loop never ran
 
 
 @dataclass(frozen=True)
@@ -735,13 +735,13 @@ def run(scenario: Scenario, out_dir: Path, **kw: Any) -> RunResult:
 
 
 def check_table(results: list[CheckResult]) -> list[tuple[str, str, str, str]]:
-    """Rows (name, measured, bound, PASS/FAIL) for printing."""
+    """Rows (name, measured, bound, PASS/FAIL/not evaluated) for printing."""
     return [
         (
             r.name,
-            f"{r.measured:.4g} {r.unit}".strip(),
+            f"{r.measured:.4g} {r.unit}".strip() if r.evaluated else "-",
             f"{r.bound:.4g} {r.unit}".strip(),
-            "PASS" if r.passed else "FAIL",
+            "PASS" if r.passed else "FAIL" if r.evaluated else "not evaluated",
         )
         for r in results
     ]

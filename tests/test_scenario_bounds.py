@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 import yaml
 
-from hil.scenario import HERSHEY_FONTS, ScenarioError, load_scenario, parse_scenario
+from hil.scenario import ScenarioError, load_scenario, parse_scenario
 from tests.conftest import SCENARIOS, hil
 
 pytestmark = pytest.mark.timeout(120)
@@ -81,6 +81,8 @@ def test_3000_deep_list_is_one_line(tmp_path: Path) -> None:
 
 def test_font_list_is_the_librarys() -> None:
     from HersheyFonts import HersheyFonts
+
+    from hil.scenario import HERSHEY_FONTS
 
     assert tuple(HersheyFonts().default_font_names) == HERSHEY_FONTS
 
