@@ -56,13 +56,22 @@ class ScenarioItem(pytest.Item):
         res = run(
             sc, out_dir, seed=opt("--hil-seed"), controller=opt("--hil-controller"), scenario_path=self.path
         )
-        self.user_properties.append(("recording", str(res.recording)))
-        self.user_properties.append(("realtime_factor", f"{res.realtime_factor:.1f}"))
+        self._suite_property(f"recording.{self.name}", str(res.recording))
+        self._suite_property(f"realtime_factor.{self.name}", f"{res.realtime_factor:.1f}")
         if not res.verdict.passed:
             rows = "\n".join(
                 f"  {n}: measured {m}, bound {b}: {ok}" for n, m, b, ok in check_table(res.verdict.checks)
             )
             raise ScenarioFailed(f"{res.verdict.reason}\n{rows}\nrecording: {res.recording}")
+
+    def _suite_property(self, name: str, value: str) -> None:
+        """A suite-level JUnit property (what the ``record_testsuite_property`` fixture does): per-test
+        <properties> break the Jenkins junit-4 and xunit junit-10 schemas that CI servers validate."""
+        from _pytest.junitxml import xml_key  # pytest's own key for its LogXML; no public accessor
+
+        xml = self.config.stash.get(xml_key, None)
+        if xml is not None:
+            xml.add_global_property(name, value)
 
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> str:
         if isinstance(excinfo.value, ScenarioFailed):

@@ -100,6 +100,7 @@ class StartInfo:
     controller_pid: int
     recording: Path
     gcs_port: int | None = None  # the ground-station endpoint (hil.gcs), None when off
+    can: dict[str, Any] | None = None  # the CAN bus (interface, channel, port, route), None when unrouted
 
 
 def controller_command(
@@ -508,6 +509,7 @@ class Runner:
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
         surface = self.world.surface_x()
+        can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
         cfg_path.write_text(
             json.dumps(
                 {
@@ -525,7 +527,7 @@ class Runner:
                     ],
                     "control_period_s": self.ctrl_period_us / 1e6,
                     "lockstep": self.mode == "lockstep",
-                    "can": self.can.open(),  # bus parameters when a channel is routed over CAN
+                    "can": can_bus,
                 }
             )
         )
@@ -560,6 +562,7 @@ class Runner:
                         "controller_pid": str(self.proc.pid),
                         "harness_pid": str(os.getpid()),
                         "plant_port": str(self.link.port),
+                        "can": json.dumps(can_bus),  # null when no channel is routed over CAN
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
@@ -583,6 +586,7 @@ class Runner:
                                 self.proc.pid,
                                 path,
                                 self.gcs.port if self.gcs else None,
+                                can_bus,
                             )
                         )
                     run_error = self._loop(clock, t0_wall_ns // 1000)

@@ -184,7 +184,7 @@ def foxglove_layout() -> dict[str, Any]:
             f"pitch (rad, NED); rule (12): |pitch| <= pi/12 = {PITCH_BOUND_RAD:.3f}",
             [(f"{st}.rpy_ned[1]", "pitch"), (f"{topics.SETPOINT}.pitch", "pitch setpoint")],
         ),
-        "Log!log": {"topicToRender": topics.LOG},
+        "RosOut!log": {"topicToRender": topics.LOG},
     }
     layout = {
         "direction": "row",
@@ -198,7 +198,7 @@ def foxglove_layout() -> dict[str, Any]:
                 "second": {
                     "direction": "column",
                     "first": "Plot!pitch",
-                    "second": "Log!log",
+                    "second": "RosOut!log",
                     "splitPercentage": 70,
                 },
                 "splitPercentage": 45,

@@ -103,31 +103,40 @@ def run_parallel(
 
 
 def write_junit(entries: list[SuiteEntry], path: Path, suite_name: str = "aerial-hil") -> None:
-    """JUnit XML: one testcase per scenario; a failed check or run error is a <failure> naming it."""
+    """JUnit XML: one testcase per scenario; a failed check is a <failure>, a run error an <error>.
+
+    Valid against the Jenkins junit-4 and xunit junit-10 schemas (tests/data/*.xsd), which many CI servers
+    enforce: no <properties> or ``file`` on a testcase. The check table goes in the testcase's
+    <system-out>, each recording in a suite-level property ``recording.<scenario>``.
+    """
     root = ET.Element(
         "testsuite",
         name=suite_name,
         tests=str(len(entries)),
         failures=str(sum(1 for e in entries if e.exit_code == 1)),
         errors=str(sum(1 for e in entries if e.exit_code not in (0, 1))),
+        skipped="0",
         time=f"{sum(e.wall_time_s for e in entries):.3f}",
     )
+    recordings = [(e.scenario, e.recording) for e in entries if e.recording]
+    if recordings:  # junit-4 wants at least one <property> inside <properties>
+        props = ET.SubElement(root, "properties")
+        for scenario, rec in recordings:
+            ET.SubElement(props, "property", name=f"recording.{scenario}", value=rec)
     for e in entries:
         case = ET.SubElement(
-            root, "testcase", classname="scenarios", name=e.scenario, file=e.path, time=f"{e.wall_time_s:.3f}"
+            root, "testcase", classname="scenarios", name=e.scenario, time=f"{e.wall_time_s:.3f}"
         )
-        props = ET.SubElement(case, "properties")
-        for c in e.checks:
-            ET.SubElement(
-                props,
-                "property",
-                name=c["name"],
-                value=f"{c['measured']} (bound {c['bound']}, {'pass' if c['passed'] else 'FAIL'})",
-            )
-        if e.recording:
-            ET.SubElement(props, "property", name="recording", value=e.recording)
         if e.exit_code == 1:
-            ET.SubElement(case, "failure", message=e.reason).text = e.reason
+            ET.SubElement(case, "failure", message=e.reason, type="verdict").text = e.reason
         elif e.exit_code != 0:
-            ET.SubElement(case, "error", message=e.reason).text = e.reason
+            ET.SubElement(case, "error", message=e.reason, type="run error").text = e.reason
+        lines = [f"{e.path}: {'PASS' if e.passed else 'FAIL'}: {e.reason}"]
+        for c in e.checks:
+            result = "not evaluated" if c.get("evaluated") is False else "pass" if c["passed"] else "FAIL"
+            unit = f" {c['unit']}" if c.get("unit") else ""
+            lines.append(f"{c['name']}: measured {c['measured']}{unit}, bound {c['bound']}{unit}: {result}")
+        if e.recording:
+            lines.append(f"recording: {e.recording}")
+        ET.SubElement(case, "system-out").text = "\n".join(lines)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

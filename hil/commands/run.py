@@ -83,16 +83,23 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             on_progress=progress,
             gcs_port=args.gcs_port,
             gcs_wait_s=args.gcs_wait,
-            on_start=_announce_gcs,
+            on_start=_announce,
         )
 
 
-def _announce_gcs(info: StartInfo) -> None:
-    if info.gcs_port is not None:  # one line a script can read (tests pass --gcs-port 0)
+def _announce(info: StartInfo) -> None:
+    """One line per endpoint a user (or script) may attach to: the ground station, the CAN bus."""
+    if info.gcs_port is not None:  # tests pass --gcs-port 0 and read the port from here
         sys.stdout.write(
             f"ground station: udp 127.0.0.1:{info.gcs_port} (udpout://127.0.0.1:{info.gcs_port})\n"
         )
-        sys.stdout.flush()
+    if info.can is not None:
+        c = info.can
+        sys.stdout.write(
+            f"CAN bus: {c['interface']} channel {c['channel']} port {c['port']} "
+            f"(routed: {', '.join(c['route'])})\n"
+        )
+    sys.stdout.flush()
 
 
 def _passthrough(args: argparse.Namespace) -> list[str]:
