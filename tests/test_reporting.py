@@ -136,3 +136,21 @@ def test_parallel_runs_keep_gcs_port_0_and_gcs_wait(tmp_path: Path) -> None:
         (line,) = [ln for ln in logs if re.match(r"ground station: udp 127\.0\.0\.1:\d+", ln)]
         ports.add(int(re.findall(r":(\d+)", line)[0]))
     assert len(ports) == 2 and 14550 not in ports  # each run bound a free port, not the default
+
+
+def test_foxglove_layout_uses_registered_panel_types() -> None:
+    from hil import topics
+    from hil.scene import foxglove_layout
+
+    config = foxglove_layout()["configById"]
+    # Foxglove's panel type names (Lichtblick keeps them): the Log panel registers as "RosOut"
+    assert {k.split("!")[0] for k in config} <= {
+        "3D",
+        "Plot",
+        "RosOut",
+        "RawMessages",
+        "Image",
+        "StateTransitions",
+    }
+    (log,) = [k for k in config if k.startswith("RosOut!")]
+    assert config[log]["topicToRender"] == topics.LOG
