@@ -9,8 +9,9 @@ and while lockstep waits for the controller:
 | direction   | message                         | when                                                |
 |-------------|---------------------------------|-----------------------------------------------------|
 | plant->gcs  | HEARTBEAT                       | 1 Hz sim, and at once on a new peer's first HEARTBEAT |
-| plant->gcs  | ATTITUDE, LOCAL_POSITION_NED    | 10 Hz sim: truth attitude (rad, NED/FRD) and CoG position/velocity (m, m/s, NED) |
-| gcs->plant  | COMMAND_LONG / COMMAND_INT      | MAV_CMD_INJECT_FAILURE (420): COMMAND_ACK ACCEPTED or UNSUPPORTED; any other command: UNSUPPORTED |
+| plant->gcs  | ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU | 10 Hz sim: truth attitude (rad, NED/FRD), CoG position/velocity (m, m/s, NED), specific force and rates (FRD) |
+| plant->gcs  | SYS_STATUS                      | 1 Hz sim: sensors present/healthy, battery unknown  |
+| gcs->plant  | COMMAND_LONG / COMMAND_INT      | MAV_CMD_INJECT_FAILURE (420): COMMAND_ACK ACCEPTED or UNSUPPORTED; DENIED for a non-finite or out-of-range param; any other command: UNSUPPORTED |
 | gcs->plant  | PARAM_REQUEST_LIST / _READ / PARAM_SET | PARAM_VALUE (SYS_FAILURE_EN = 1, int32 bytewise; read-only) |
 
 Everything crossing this socket is recorded on /bus/mavlink/raw as ``gcs->plant`` / ``plant->gcs``.
@@ -21,6 +22,7 @@ seconds) until a GCS HEARTBEAT arrives, and ``gcs.max_rtf`` caps a lockstep run'
 from __future__ import annotations
 
 import errno
+import math
 import struct
 import time
 from collections.abc import Callable
@@ -29,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from hil.links import protocol
-from hil.links.frames import world_to_ned
+from hil.links.frames import flu_to_frd, quat_world_flu_to_ned_frd, world_to_ned
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
 from hil.scenario import ScenarioError
 
@@ -40,6 +42,23 @@ DEFAULT_PORT = 14550
 POLL_PERIOD_US = 10_000  # poll the socket every 10 ms of sim time (and while waiting for the controller)
 TELEMETRY_PERIOD_US = 100_000  # 10 Hz
 PARAMS: dict[str, tuple[int, int]] = {"SYS_FAILURE_EN": (1, mavlink2.MAV_PARAM_TYPE_INT32)}
+
+
+#: SYS_STATUS sensor bits of what the plant emulates: gyro, accelerometer, attitude loop, motion capture
+SENSORS = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)
+
+
+def _sys_status() -> Any:
+    """SYS_STATUS, 1 Hz: sensors present, enabled and healthy; no battery model (voltage UINT16_MAX and
+    remaining -1 are MAVLink's "unknown")."""
+    return mavlink2.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
 
 
 def _bytewise(value: int) -> float:
@@ -67,6 +86,7 @@ class GroundStation:
         self.peers_seen: set[tuple[int, int]] = set()
         self.commands = 0
         self._wall0: float | None = None
+        self._hb_wall = 0.0  # wall time of the last HEARTBEAT sent before sim time started
         self._closed = False
         runner.step_hooks.append(self._step)
         runner.wait_hooks.append(self._serve)
@@ -120,13 +140,17 @@ class GroundStation:
         self._wall0 = time.monotonic()
 
     def _serve(self, runner: Runner, timeout_s: float = 0.0) -> None:
-        """Read and answer everything waiting on the socket."""
+        """Read and answer everything waiting on the socket (also before sim time starts: the controller's
+        start-up and the ``wait_s`` hold, when a HEARTBEAT a wall second keeps MAVSDK connected)."""
         if self._closed:
             return
         for f in self.link.poll(timeout_s):
             runner._record_raw("gcs->plant", f.data, f.msg, f.error)  # noqa: SLF001 - the runner's raw log
             if f.msg is not None:
                 self._handle(runner, f.msg)
+        if self._wall0 is None and self.link.remote is not None and time.monotonic() - self._hb_wall >= 1.0:
+            self._hb_wall = time.monotonic()
+            self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
         self.link.flush()
 
     def _end(self, runner: Runner) -> None:
@@ -142,21 +166,27 @@ class GroundStation:
             self.runner._record_raw("plant->gcs", data, msg)  # noqa: SLF001 - the runner's raw log
 
     def _telemetry(self, runner: Runner) -> None:
+        """What PX4 streams for MAVSDK's telemetry plugin, from truth (no noise: the sensor RNG is the
+        controller's, and a GCS must not change a run's recording)."""
         tr = runner.plant.truth()
         ms = tr.t_us // 1000
         roll, pitch, yaw = tr.rpy_ned
-        rates = tr.angvel_body * [1.0, -1.0, -1.0]  # FLU -> FRD
+        rates = flu_to_frd(tr.angvel_body)
         self._send(
             mavlink2.MAVLink_attitude_message(
                 ms, roll, pitch, yaw, float(rates[0]), float(rates[1]), float(rates[2])
             )
         )
+        self._send(protocol.attitude(tr.t_us, quat_world_flu_to_ned_frd(tr.quat), rates))
         p, v = world_to_ned(tr.pos), world_to_ned(tr.vel)
         self._send(
             mavlink2.MAVLink_local_position_ned_message(
                 ms, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
             )
         )
+        self._send(protocol.imu(tr.t_us, flu_to_frd(tr.accel_body), flu_to_frd(tr.gyro_body)))
+        if tr.t_us % 1_000_000 == 0:
+            self._send(_sys_status())
 
     def _for_us(self, msg: Any) -> bool:
         return msg.target_system in (0, protocol.PLANT_SYSTEM) and msg.target_component in (
@@ -174,16 +204,14 @@ class GroundStation:
                 self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
         elif kind in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(msg):
             self.commands += 1
-            if msg.command == mavlink2.MAV_CMD_INJECT_FAILURE and self.on_inject is not None:
-                result = self.on_inject(int(msg.param1), int(msg.param2), int(msg.param3))
-            else:
-                result = mavlink2.MAV_RESULT_UNSUPPORTED
+            result = self._command(runner, msg)
             self._send(mavlink2.MAVLink_command_ack_message(msg.command, result, 0, 0, src[0], src[1]))
         elif kind == "PARAM_REQUEST_LIST" and self._for_us(msg):
             for i, name in enumerate(PARAMS):
                 self._param(name, i)
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET") and self._for_us(msg):
-            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode()
+            pid = msg.param_id
+            name = (pid if isinstance(pid, str) else pid.decode(errors="replace")).rstrip("\x00")
             index = getattr(msg, "param_index", -1)
             names = list(PARAMS)
             if 0 <= index < len(names):
@@ -191,6 +219,25 @@ class GroundStation:
             elif name in PARAMS:
                 self._param(name, names.index(name))
         self.link.flush()
+
+    def _command(self, runner: Runner, msg: Any) -> int:
+        """The MAV_RESULT for a COMMAND_LONG / COMMAND_INT. Every field is hostile until checked: a NaN,
+        an infinity or an out-of-range value is DENIED, and the fault engine's own refusal is FAILED;
+        nothing a GCS sends may raise here (an exception would end the run without a verdict)."""
+        if msg.command != mavlink2.MAV_CMD_INJECT_FAILURE or self.on_inject is None:
+            return int(mavlink2.MAV_RESULT_UNSUPPORTED)
+        params = (msg.param1, msg.param2, msg.param3)
+        # MAV_CMD_INJECT_FAILURE: param1 FAILURE_UNIT (0..255), param2 FAILURE_TYPE, param3 instance (0: all)
+        if not all(
+            isinstance(p, float | int) and math.isfinite(p) and p == int(p) and 0 <= p <= 255 for p in params
+        ):
+            runner.log("warning", f"ground station: MAV_CMD_INJECT_FAILURE with bad params {params!r} denied")
+            return int(mavlink2.MAV_RESULT_DENIED)
+        try:
+            return int(self.on_inject(int(params[0]), int(params[1]), int(params[2])))
+        except (ValueError, KeyError, OverflowError) as exc:
+            runner.log("warning", f"ground station: MAV_CMD_INJECT_FAILURE {params!r} failed: {exc}")
+            return int(mavlink2.MAV_RESULT_FAILED)
 
     def _param(self, name: str, index: int) -> None:
         value, ptype = PARAMS[name]

@@ -495,6 +495,8 @@ class Runner:
             err = self._controller_alive()
             if err:
                 return err
+            for hook in self.wait_hooks:  # the ground station answers from the moment it is bound
+                hook(self)
             for f in self.link.poll(0.05):
                 if f.msg is not None and f.msg.get_type() == "HEARTBEAT":
                     self._record_raw("ctrl->plant", f.data, f.msg)
