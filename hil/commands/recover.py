@@ -7,7 +7,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from hil.recording import recover
+from hil.record import recover
 
 __all__ = ["register"]
 
