@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from hil.recording import read_json
+from hil.record import read_json
 from tests.conftest import REPO, write_scenario
 from tests.test_faults_gcs import _finish, _recv, _start
 

@@ -16,7 +16,7 @@ import pytest
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from lxml import etree
 
-from hil.recording import read_proto, summary
+from hil.record import read_proto, summary
 from hil.scenario import RatesCfg
 from hil.suite import SuiteEntry, write_junit
 from tests.conftest import REPO, hil, write_scenario
