@@ -139,7 +139,7 @@ def test_parallel_runs_keep_gcs_port_0_and_gcs_wait(tmp_path: Path) -> None:
 
 
 def test_foxglove_layout_uses_registered_panel_types() -> None:
-    from hil import topics
+    from hil.record import topics
     from hil.scene import foxglove_layout
 
     config = foxglove_layout()["configById"]
