@@ -55,7 +55,7 @@ def _assert_not_evaluated(stdout: str, checks: list[dict[str, object]]) -> None:
 
 def test_controller_dead_at_t0(tmp_path: Path) -> None:
     stdout, checks = _run(tmp_path, _controller(tmp_path, "time.sleep(0.1)\nsys.exit(0)\n"))
-    assert "controller exited (code 0)" in stdout
+    assert "at t=0.000 s" in stdout  # exited, or unresponsive when it died inside the wait
     _assert_not_evaluated(stdout, checks)
 
 
@@ -67,7 +67,7 @@ def test_controller_silent_from_t0(tmp_path: Path) -> None:
 
 def test_startup_failure_keeps_the_bounds(tmp_path: Path) -> None:
     stdout, checks = _run(tmp_path, f"{sys.executable} -c pass")  # exits before any HEARTBEAT
-    assert "controller exited (code 0)" in stdout
+    assert "at t=0.000 s" in stdout  # exited, or unresponsive when it died inside the wait
     _assert_not_evaluated(stdout, checks)
 
 
