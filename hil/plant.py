@@ -183,6 +183,9 @@ def _spec(world: World) -> mujoco.MjSpec:
     return spec
 
 
+WARNING_CHECK_US = 10_000  # read MuJoCo's warning counters every 10 ms of sim time (Plant.new_warning)
+
+
 class Plant:
     """The MuJoCo plant. Time advances only through :meth:`step`; it never reads the wall clock."""
 
@@ -218,6 +221,7 @@ class Plant:
         self.rotor_efficiency = [1.0] * 4  # thrust-loss faults scale a rotor's output
         self.external_force = np.zeros(3)  # world-frame force (N) from gusts, wall turbulence
         self.command = (0.0, 0.0, 0.0, vehicle.mass_kg * 9.81)
+        self._warnings_seen = 0
 
     def _mixer_inverse(self) -> np.ndarray:
         m = self.model
@@ -296,6 +300,33 @@ class Plant:
         xf[2] = -m_kg * lz * vel[2] + ef[2]
         mujoco.mj_step(self.model, self.data)
         self.t_us += self.dt_us
+
+    def new_warning(self, counters_every_us: int = WARNING_CHECK_US) -> str | None:
+        """One line when MuJoCo has warned since the last call (unstable state, contact or constraint
+        buffer full, bad control), else None; call it after each :meth:`step`.
+
+        MuJoCo answers an unstable state (NaN, Inf or huge qacc) by resetting mjData, time included, and
+        going on: a run would pass on a vehicle teleported back to the origin. That reset shows at every
+        step as mjData.time leaving the plant's clock. The warning counters take ~20 us to read, so they
+        are read every ``counters_every_us`` of sim time.
+        """
+        d = self.data
+        t = self.t_us
+        reset = abs(d.time - t * 1e-6) > 0.5e-6 * self.dt_us
+        if not reset and t % counters_every_us:
+            return None
+        counts = d.warning.number
+        total = int(counts.sum())
+        if total == self._warnings_seen and not reset:
+            return None
+        self._warnings_seen = total
+        raised = [
+            f"{mujoco.mjtWarning(i).name} x{int(n)} (info {int(d.warning[i].lastinfo)})"
+            for i, n in enumerate(counts)
+            if n
+        ]
+        what = ", ".join(raised) or "mjData reset (time went back)"
+        return f"simulation unstable at t={t / 1e6:.3f} s: MuJoCo {what}"
 
     def pen_tip(self) -> np.ndarray:
         """World position (m) of the pen tip."""

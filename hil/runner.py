@@ -692,6 +692,10 @@ class Runner:
                 self.link.flush()
                 self._handle(self.link.poll(0.0), -1)
             plant.step()
+            unstable = plant.new_warning()
+            if unstable:  # MuJoCo reset or overflowed: the rest of the run would measure nothing real
+                self.log("error", unstable)
+                return unstable
             clock.advance()
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
