@@ -1,4 +1,5 @@
-"""``hil bench``: controller solve times (``controller``) and one scenario's speed (``run``), as JSON."""
+"""``hil bench``: controller solve times (``controller``), one scenario's speed (``run``), scenario mutants
+(``mutants``: tracebacks, hangs, false PASSes of hostile scenario variations), as JSON."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
@@ -22,6 +24,15 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             from controllers.hybrid.bench_explicit import verify_explicit
 
             result["verify"] = verify_explicit(args.verify, args.seed)
+    elif args.what == "mutants":
+        from hil.mutants import bench_mutants
+
+        paths = sorted(Path(args.scenarios).glob("*.yaml"))
+        result = bench_mutants(paths, args.n, args.seed, args.run, args.run_s, Path(args.out) / "mutants")
+        t = result["total"]
+        bad = t["tracebacks"] + t["hangs"] + t["multi_line_errors"] + t["run_errors"] + t["false_passes"]
+        _emit(args, console, result)
+        return 1 if bad else 0
     else:
         from hil.runner import run
         from hil.scenario import load_scenario
@@ -38,22 +49,32 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             "loop_wall_s": res.loop_wall_s,
             "realtime_factor": res.realtime_factor,
         }
+    _emit(args, console, result)
+    return 0
+
+
+def _emit(args: argparse.Namespace, console: Console, result: dict[str, Any]) -> None:
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:
         console.print_json(json.dumps(result))
-    return 0
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
-    b = sub.add_parser("bench", help="benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)")
-    b.add_argument("what", choices=("controller", "run"))
+    b = sub.add_parser(
+        "bench", help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants'"
+    )
+    b.add_argument("what", choices=("controller", "run", "mutants"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
+    b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
+    b.add_argument("--run", type=int, default=20, help="mutants: how many that load are also run")
+    b.add_argument("--run-s", type=float, default=1.0, help="mutants: sim seconds of each run")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
