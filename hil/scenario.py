@@ -229,6 +229,8 @@ MISSION_KINDS = ("hover", "dock", "scan", "write", "slide", "waypoints")
 
 
 class MissionCfg(_Model):
+    """The mission: exactly one of the kinds below."""
+
     hover: HoverMission | None = None
     dock: DockMission | None = None
     scan: ScanMission | None = None
