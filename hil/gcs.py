@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from hil.inject import DEFAULT_PORT  # defined in the light module hil inject imports
 from hil.links import protocol
 from hil.links.frames import flu_to_frd, quat_world_flu_to_ned_frd, world_to_ned
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
@@ -38,7 +39,6 @@ from hil.scenario import ScenarioError
 if TYPE_CHECKING:
     from hil.runner import Runner
 
-DEFAULT_PORT = 14550
 POLL_PERIOD_US = 10_000  # poll the socket every 10 ms of sim time (and while waiting for the controller)
 TELEMETRY_PERIOD_US = 100_000  # 10 Hz
 PARAMS: dict[str, tuple[int, int]] = {"SYS_FAILURE_EN": (1, mavlink2.MAV_PARAM_TYPE_INT32)}

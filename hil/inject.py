@@ -13,9 +13,10 @@ import sys
 
 from rich.console import Console
 
-from hil.gcs import DEFAULT_PORT
-
 EXIT_OK, EXIT_REFUSED, EXIT_INPUT = 0, 1, 2
+#: the ground-station endpoint's default UDP port (hil.gcs binds it); here so that ``hil inject`` does not
+#: import the harness (scenario models, MuJoCo-side modules: seconds of start-up before the command goes out)
+DEFAULT_PORT = 14550
 
 
 def inject(unit: str, failure_type: str, instance: int = 0, url: str = "", timeout_s: float = 10.0) -> str:

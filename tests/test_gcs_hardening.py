@@ -143,3 +143,10 @@ def test_endpoint_answers_while_the_controller_starts(tmp_path: Path) -> None:
         sock.close()
         out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "no HEARTBEAT within 15 s" in out, out
+
+
+def test_hil_inject_does_not_import_the_harness() -> None:
+    """`hil inject` spent seconds importing the scenario models before sending its command (#18 item 16)."""
+    code = "import sys, hil.cli, hil.inject; print(sorted(m for m in sys.modules if m in ('hil.scenario', 'hil.gcs', 'mujoco')))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
