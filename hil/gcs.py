@@ -26,18 +26,17 @@ import math
 import struct
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from faults.base import RunView
 from hil.inject import DEFAULT_PORT  # defined in the light module hil inject imports
 from hil.links import protocol
 from hil.links.frames import flu_to_frd, quat_world_flu_to_ned_frd, world_to_ned
+from hil.links.link import signing_timestamp
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
 from hil.scenario import ScenarioError
-
-if TYPE_CHECKING:
-    from hil.runner import Runner
 
 POLL_PERIOD_US = 10_000  # poll the socket every 10 ms of sim time (and while waiting for the controller)
 TELEMETRY_PERIOD_US = 100_000  # 10 Hz
@@ -67,9 +66,18 @@ def _bytewise(value: int) -> float:
 
 
 class GroundStation:
-    """The run's GCS endpoint; ``on_inject(unit, type, instance) -> MAV_RESULT`` is set by the fault engine."""
+    """The run's GCS endpoint; ``on_inject(unit, type, instance) -> MAV_RESULT`` is set by the runner (the
+    fault engine's). The runner calls :meth:`step` every physics step, :meth:`serve` while lockstep waits
+    and :meth:`end` once. With ``key``, frames not signed with it are refused and counted (link stats)."""
 
-    def __init__(self, runner: Runner, port: int, wait_s: float = 0.0, max_rtf: float | None = None) -> None:
+    def __init__(
+        self,
+        runner: RunView,
+        port: int,
+        wait_s: float = 0.0,
+        max_rtf: float | None = None,
+        key: bytes | None = None,
+    ) -> None:
         self.runner = runner
         self.wait_s = wait_s
         self.max_rtf = max_rtf
@@ -83,14 +91,13 @@ class GroundStation:
             self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
             self.note = f"udp {LOOPBACK}:{port} is in use; "
         self.link.follow_peer = True  # a new GCS replaces the old one
+        if key is not None:  # only a ground station that signs with the run's key may command the plant
+            self.link.set_key(key, signing_timestamp())
         self.peers_seen: set[tuple[int, int]] = set()
         self.commands = 0
         self._wall0: float | None = None
         self._hb_wall = 0.0  # wall time of the last HEARTBEAT sent before sim time started
         self._closed = False
-        runner.step_hooks.append(self._step)
-        runner.wait_hooks.append(self._serve)
-        runner.end_hooks.append(self._end)
 
     @property
     def port(self) -> int:
@@ -98,14 +105,14 @@ class GroundStation:
         return self.link.port
 
     # -- hooks ---------------------------------------------------------------------------------------
-    def _step(self, runner: Runner) -> None:
+    def step(self, runner: RunView) -> None:
         t = runner.plant.t_us
         if t % POLL_PERIOD_US and not self.max_rtf and self._wall0 is not None:
             return  # nothing is due on this physics step
         if self._wall0 is None:
             self._begin(runner)
         if t % POLL_PERIOD_US == 0:
-            self._serve(runner)
+            self.serve(runner)
         if self.link.remote is not None:
             if t % 1_000_000 == 0:
                 self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
@@ -117,7 +124,7 @@ class GroundStation:
             if ahead > 0.002:
                 time.sleep(ahead)
 
-    def _begin(self, runner: Runner) -> None:
+    def _begin(self, runner: RunView) -> None:
         runner.log(
             "info",
             f"ground station: {self.note}udp {LOOPBACK}:{self.port} (MAVSDK: udpout://{LOOPBACK}:{self.port})",
@@ -131,7 +138,7 @@ class GroundStation:
                     runner.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
                     runner.link.flush()
                     last_hb = time.monotonic()
-                self._serve(runner, 0.05)
+                self.serve(runner, 0.05)
             runner.log(
                 "info" if self.peers_seen else "warning",
                 f"ground station: {'connected' if self.peers_seen else 'none came'} after waiting "
@@ -139,13 +146,13 @@ class GroundStation:
             )
         self._wall0 = time.monotonic()
 
-    def _serve(self, runner: Runner, timeout_s: float = 0.0) -> None:
+    def serve(self, runner: RunView, timeout_s: float = 0.0) -> None:
         """Read and answer everything waiting on the socket (also before sim time starts: the controller's
         start-up and the ``wait_s`` hold, when a HEARTBEAT a wall second keeps MAVSDK connected)."""
         if self._closed:
             return
         for f in self.link.poll(timeout_s):
-            runner._record_raw("gcs->plant", f.data, f.msg, f.error)  # noqa: SLF001 - the runner's raw log
+            runner.record_raw("gcs->plant", f.data, f.msg, f.error)
             if f.msg is not None:
                 self._handle(runner, f.msg)
         if self._wall0 is None and self.link.remote is not None and time.monotonic() - self._hb_wall >= 1.0:
@@ -153,9 +160,9 @@ class GroundStation:
             self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
         self.link.flush()
 
-    def _end(self, runner: Runner) -> None:
+    def end(self, runner: RunView) -> None:
         if not self._closed:
-            self._serve(runner)
+            self.serve(runner)
             self._closed = True
             self.link.close()
 
@@ -163,9 +170,9 @@ class GroundStation:
     def _send(self, msg: Any) -> None:
         data = self.link.pack(msg)
         if self.link.send_bytes(data):
-            self.runner._record_raw("plant->gcs", data, msg)  # noqa: SLF001 - the runner's raw log
+            self.runner.record_raw("plant->gcs", data, msg)
 
-    def _telemetry(self, runner: Runner) -> None:
+    def _telemetry(self, runner: RunView) -> None:
         """What PX4 streams for MAVSDK's telemetry plugin, from truth (no noise: the sensor RNG is the
         controller's, and a GCS must not change a run's recording)."""
         tr = runner.plant.truth()
@@ -194,7 +201,7 @@ class GroundStation:
             protocol.PLANT_COMPONENT,
         )
 
-    def _handle(self, runner: Runner, msg: Any) -> None:
+    def _handle(self, runner: RunView, msg: Any) -> None:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":
@@ -220,7 +227,7 @@ class GroundStation:
                 self._param(name, names.index(name))
         self.link.flush()
 
-    def _command(self, runner: Runner, msg: Any) -> int:
+    def _command(self, runner: RunView, msg: Any) -> int:
         """The MAV_RESULT for a COMMAND_LONG / COMMAND_INT. Every field is hostile until checked: a NaN,
         an infinity or an out-of-range value is DENIED, and the fault engine's own refusal is FAILED;
         nothing a GCS sends may raise here (an exception would end the run without a verdict)."""
