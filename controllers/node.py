@@ -45,7 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
         default="baseline",
         help="a registered law (python -m controllers.registry --list) or module:Class",
     )
-    p.add_argument("--mavlink", required=True, help="the plant's endpoint, udp:127.0.0.1:PORT")
+    p.add_argument(
+        "--mavlink", required=True, help="the harness's link: udp:127.0.0.1:PORT or serial:DEVICE:BAUD"
+    )
+    p.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     p.add_argument("--config", help="the run's controller config (JSON, hil.links.contract.ControllerConfig)")
     p.add_argument("--model", help="VehicleModel overrides (YAML), e.g. identified attitude parameters")
     p.add_argument(
