@@ -48,8 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--mavlink",
         default=os.environ.get(contract.URL_ENV),
-        help=f"the plant's endpoint, udp:127.0.0.1:PORT (default ${contract.URL_ENV})",
+        help=f"the harness's link: udp:127.0.0.1:PORT or serial:DEVICE:BAUD (default ${contract.URL_ENV})",
     )
+    p.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     p.add_argument(
         "--config",
         default=os.environ.get(contract.CONFIG_ENV),
@@ -96,6 +97,7 @@ def serve(args: argparse.Namespace) -> int:
         model=model,
         tactile_timeout_s=timeout,
         idle_timeout_s=args.idle_timeout,
+        signing_key=args.signing_key,
     )
 
 

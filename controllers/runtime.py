@@ -29,9 +29,11 @@ from controllers.estimator import Estimator
 from controllers.model import VehicleModel
 from hil.links import contract, protocol
 from hil.links.contract import ControllerConfig
+from hil.links.link import Link, load_key, signing_timestamp
+from hil.links.link import parse_url as parse_link_url
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
 
-__all__ = ["LawError", "Runtime", "make_law", "parse_url", "serve"]
+__all__ = ["LawError", "Runtime", "make_law", "open_link", "parse_url", "serve"]
 
 log = logging.getLogger("hil-controller")
 _FLOAT32_MAX = 3.4028234663852886e38
@@ -52,13 +54,34 @@ def make_law(factory: Any, model: VehicleModel) -> Controller:
     return law  # type: ignore[no-any-return]
 
 
-def parse_url(url: str) -> tuple[str, int]:
-    """``udp:HOST:PORT`` (or ``udpout:``): the plant's socket -> (host, port)."""
-    scheme, _, rest = url.partition(":")
-    host, _, port = rest.rpartition(":")
-    if scheme not in ("udp", "udpout") or not host or not port.isdigit():
-        raise ValueError(f"--mavlink {url!r}: expected udp:HOST:PORT")
-    return host, int(port)
+def parse_url(url: str) -> None:
+    """Check the harness's link URL (``udp:HOST:PORT`` or ``serial:DEVICE:BAUD``); ValueError (one line)."""
+    u = parse_link_url(url)
+    if u.scheme not in ("udp", "serial"):
+        raise ValueError(f"--mavlink {url!r}: the controller takes udp:HOST:PORT or serial:DEVICE:BAUD")
+
+
+def open_link(url: str, key_file: str | None = None) -> Link:
+    """The controller's end of the harness's link URL (``udp:HOST:PORT`` or ``serial:DEVICE:BAUD``),
+    signing with the key in ``key_file`` when given. ValueError (one line) when it cannot be opened."""
+    from hil.links.serial import open_serial
+
+    parse_url(url)
+    u = parse_link_url(url)
+    link: Link
+    if u.scheme == "udp":
+        bind = "::1" if ":" in u.host else LOOPBACK
+        link = MavlinkEndpoint(
+            protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT, (bind, 0), remote=(u.host, u.port)
+        )
+    else:
+        try:
+            link = open_serial(u.device, u.baud, protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT)
+        except OSError as exc:
+            raise ValueError(f"--mavlink {url}: {exc}") from None
+    if key_file:
+        link.set_key(load_key(key_file), signing_timestamp(), link_id=1)  # type: ignore[attr-defined]
+    return link
 
 
 def _f32(v: float) -> float:
@@ -88,7 +111,7 @@ class Runtime:
         self,
         law: Controller,
         estimator: Estimator,
-        link: MavlinkEndpoint,
+        link: Link,
         config: ControllerConfig,
         can: CanInput | None = None,
     ) -> None:
@@ -255,12 +278,13 @@ def serve(
     model: VehicleModel,
     tactile_timeout_s: float,
     idle_timeout_s: float = contract.TIMING.idle_timeout_s,
+    signing_key: str | None = None,
 ) -> int:
     """Run one law until SIGTERM/SIGINT, the harness's exit, or ``idle_timeout_s`` without frames.
 
     Returns the process exit code: 0, or ``EXIT_LAW_ERROR`` when the law raised (traceback logged).
     """
-    remote = parse_url(mavlink_url)
+    parse_url(mavlink_url)
     law = make_law(factory, model)
     reset = getattr(law, "reset", None)
     if callable(reset):
@@ -274,7 +298,7 @@ def serve(
         from controllers.hybrid.obstacle import ObstacleAvoidance
 
         law = ObstacleAvoidance.from_config(law, config.model_dump(), model)
-    link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT, (LOOPBACK, 0), remote=remote)
+    link = open_link(mavlink_url, signing_key)
     sx = None if config.surface is None else config.surface.x_ned
     est = Estimator(model, sx, config.contact_offset_m)
     est.tactile_timeout_s = tactile_timeout_s
@@ -289,7 +313,7 @@ def serve(
     signal.signal(signal.SIGINT, _stop)
     parent = os.getppid()
     name = getattr(law, "name", type(law).__name__)
-    log.info("controller %s on udp:%s:%d -> %s", name, LOOPBACK, link.port, mavlink_url)
+    log.info("controller %s on %s -> %s", name, link.describe(), mavlink_url)
     connected = False
     last_rx = time.monotonic()
     last_hb = 0.0
