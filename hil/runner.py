@@ -57,6 +57,7 @@ from hil.plant import (
     World,
     model_xml,
 )
+from hil.px4 import PROFILE_NAME, Px4Autopilot, check_profile
 from hil.record import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
@@ -183,6 +184,7 @@ class Runner:
         on_start: Callable[[StartInfo], None] | None = None,
         gcs_port: int | None = None,
         gcs_wait_s: float | None = None,
+        profile: str | None = None,
     ) -> None:
         self.sc = scenario
         self.seed = scenario.seed if seed is None else seed
@@ -242,6 +244,24 @@ class Runner:
         self.gcs = None if port is None else GroundStation(self, port, wait, g.max_rtf)
         self.faults = FaultEngine(self)
         self.can = CanBridge(self)  # routed channels over CAN, /bus/can/*, CAN faults (hil.can_bridge)
+        self.px4 = self._px4_profile(profile or scenario.links.profile)
+
+    def _px4_profile(self, profile: str) -> Px4Autopilot | None:
+        """The emulated PX4 of the px4-offboard profile (hil.px4), None for native; ScenarioError if unusable."""
+        why = check_profile(profile, self.mode)
+        if why is not None:
+            raise ScenarioError(why)
+        if profile != PROFILE_NAME:
+            return None
+        start = world_to_ned(np.array(self.sc.start.pos))
+        v = self.plant.vehicle
+        return Px4Autopilot(
+            start,
+            -math.radians(self.sc.start.yaw_deg),
+            1.0 / self.sc.rates.mocap_hz,
+            self.sc.noise.mocap_pos_m,
+            v.mass_kg * 9.81 / protocol.THRUST_FULL_SCALE_N,
+        )
 
     def _controller_model(self) -> Path | None:
         """The scenario's ``controller_model`` file, relative to the scenario file; ScenarioError if missing."""
@@ -336,6 +356,9 @@ class Runner:
             frame = got
         if self.can.publish(frame):
             return
+        if self.px4 is not None:
+            self.px4.sensor(frame.channel, frame.t_us, frame.data)
+            return
         t = frame.t_us
         d = frame.data
         if frame.channel == "attitude":
@@ -357,6 +380,10 @@ class Runner:
                 rx(self, f)
             if f.msg is None:
                 self.log("warning", f"bad frame from controller ({f.error}, {len(f.data)} bytes)")
+                continue
+            if self.px4 is not None:
+                for answer in self.px4.receive(f.msg):
+                    self.send(answer)
                 continue
             kind = f.msg.get_type()
             if kind == "SET_ATTITUDE_TARGET":
@@ -530,7 +557,7 @@ class Runner:
             )
         )
         self.link = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
-        url = f"udp:{LOOPBACK}:{self.link.port}"
+        url = f"udp:{LOOPBACK}:{self.link.port}" if self.px4 is None else self.px4.url(self.link.port)
         argv = controller_command(self.controller_spec, url, cfg_path, self.controller_model)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
@@ -563,6 +590,7 @@ class Runner:
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
+                        "profile": "native" if self.px4 is None else PROFILE_NAME,
                     },
                 )
                 if self.scenario_path is not None:
@@ -632,6 +660,10 @@ class Runner:
             while self._pending and self._pending[0][0] <= t:
                 _, sp = self._pending.pop(0)
                 plant.set_command(sp.roll, sp.pitch, sp.yaw, sp.thrust_n)
+            if self.px4 is not None:
+                err_px4 = self._px4_step(t)
+                if err_px4:
+                    return err_px4
             for hook in self.step_hooks:
                 hook(self)
             due = self.sensors.due(t)
@@ -647,9 +679,10 @@ class Runner:
                 # up to the tick (one datagram per sensor step cost more in sendto than it saved).
                 if t % FLUSH_PERIOD_US == 0 or not self.lockstep:
                     self.link.flush()
-            if t % 1_000_000 == 0:
+            # In the px4-offboard profile PX4's heartbeat, telemetry and answers come from _px4_step.
+            if self.px4 is None and t % 1_000_000 == 0:
                 self.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
-            if t % self.ctrl_period_us == 0:
+            if self.px4 is None and t % self.ctrl_period_us == 0:
                 tick_ms = t // 1000
                 if not clock.lockstep and t > 0:
                     # Real time: the previous tick's answer must have come before this tick.
@@ -682,7 +715,7 @@ class Runner:
                         f"controller unresponsive: no answer to the tick at t={t / 1e6:.3f} s "
                         f"within {self.sc.clock.deadline_s:g} s"
                     )
-            elif not clock.lockstep:
+            elif self.px4 is None and not clock.lockstep:
                 self.link.flush()
                 self._handle(self.link.poll(0.0), -1)
             plant.step()
@@ -690,6 +723,33 @@ class Runner:
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
                 self.on_progress(plant.t_us / 1e6, self.sc.duration_s)
+        return None
+
+    def _px4_step(self, t: int) -> str | None:
+        """One step of the px4-offboard profile: frames in, PX4's answers and telemetry out, its command."""
+        assert self.px4 is not None and self.link is not None and self.rec is not None
+        if t % self.ctrl_period_us == 0:
+            dead = self._controller_alive()
+            if dead:
+                return dead
+        self._handle(self.link.poll(0.0), -1)
+        for msg in self.px4.step(t):
+            self.send(msg)
+        self.link.flush()
+        for kind, at, payload in self.px4.events:
+            if kind == "mode":  # PX4 mode / arming changes, beside the true contact mode they leave as it was
+                row = {"mode": "PI" if self._last_contact else "FF", "x_surface": math.nan, **payload}
+                self.rec.write_json(topics.MODE, at, row)
+                self.log(
+                    "info", f"px4: {payload['event']} (mode {payload['px4_mode']}, armed {payload['armed']})"
+                )
+            else:
+                self.rec.write_json(topics.FAULT_STATE, at, _failsafe_event(at, payload))
+                self.log("warning", f"px4 failsafe: offboard lost, {payload['action']}")
+        self.px4.events.clear()
+        cmd = self.px4.command()
+        if cmd is not None:
+            self.plant.set_command(*cmd)
         return None
 
     def _stop_controller(self) -> None:
@@ -727,6 +787,24 @@ class Runner:
         if log_path.exists():
             rec.add_attachment("controller.log", "text/plain", log_path.read_bytes()[-200_000:], t)
         return rec.close()
+
+
+def _failsafe_event(t_us: int, payload: dict[str, Any]) -> dict[str, Any]:
+    """A PX4 failsafe as a /fault/state start event (it has no end: PX4 stays in the fallback mode)."""
+    return {
+        "event": "start",
+        "t_s": t_us / 1e6,
+        "fault": "px4_offboard_loss",
+        "target": "offboard setpoints",
+        "type": "failsafe",
+        "trigger": f"no setpoint for COM_OF_LOSS_T = {payload['timeout_s']:g} s",
+        "end": payload["action"],
+        "started_s": t_us / 1e6,
+        "ended_s": None,
+        "end_reason": "",
+        "counters": {"last_setpoint_s": payload["last_setpoint_s"]},
+        "took_effect": True,
+    }
 
 
 def run(scenario: Scenario, out_dir: Path, **kw: Any) -> RunResult:

@@ -72,6 +72,7 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             seed=args.seed,
             clock_mode=args.clock,
             controller=args.controller,
+            profile=args.profile,
             scenario_path=path,
             on_progress=progress,
             gcs_port=args.gcs_port,
@@ -90,7 +91,12 @@ def _announce_gcs(info: StartInfo) -> None:
 
 def _passthrough(args: argparse.Namespace) -> list[str]:
     out = ["--out", args.out]
-    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
+    for flag, value in (
+        ("--seed", args.seed),
+        ("--clock", args.clock),
+        ("--controller", args.controller),
+        ("--profile", args.profile),
+    ):
         if value is not None:
             out += [flag, str(value)]
     return out
@@ -155,6 +161,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--clock", choices=("lockstep", "realtime"))
     r.add_argument(
         "--controller", help="built-in name (baseline, hybrid-online, hybrid-explicit) or a command line"
+    )
+    r.add_argument(
+        "--profile", help="link profile: native (default, lockstep protocol) or px4-offboard (hil.px4)"
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(

@@ -73,8 +73,10 @@ class CanBusCfg(_Model):
 
 
 class LinksCfg(_Model):
-    """Per-channel routing and the CAN bus."""
+    """Per-channel routing, the CAN bus, and the link profile: ``native`` (the harness's lockstep protocol)
+    or ``px4-offboard`` (the plant side behaves as PX4 for an offboard application; hil.px4)."""
 
+    profile: str = "native"
     route: RouteCfg = RouteCfg()
     can: CanBusCfg = CanBusCfg()
 
