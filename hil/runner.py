@@ -732,6 +732,7 @@ class Runner:
             dead = self._controller_alive()
             if dead:
                 return dead
+        self.px4.t_us = t  # what arrives now is stamped with this step's sim time
         self._handle(self.link.poll(0.0), -1)
         for msg in self.px4.step(t):
             self.send(msg)

@@ -80,10 +80,8 @@ def main() -> None:
             0.05, min(0.9, hover * (G - ad) / G / (math.cos(cmd["roll"]) * math.cos(cmd["pitch"])))
         )
         send()
-        if time.monotonic() - last_report > 2.0:
-            report_counts(v, last_report)
-            with s.lock:
-                s.counts.clear()
+        if time.monotonic() - last_report > 1.0:
+            report_counts(v)
             last_report = time.monotonic()
         time.sleep(0.02)
 

@@ -41,6 +41,8 @@ class State:
     tac_front: float = 0.0
     local_ok: bool = False
     counts: dict[str, int] = field(default_factory=dict)
+    imu_first_us: int | None = None
+    imu_last_us: int | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def count(self, name: str) -> None:
@@ -91,7 +93,15 @@ class Vehicle:
         self.telemetry.subscribe_attitude_euler(att)
         self.telemetry.subscribe_health(health)
         self.telemetry.subscribe_odometry(lambda _d, _u: s.count("odometry"))
-        self.telemetry.subscribe_imu(lambda _d, _u: s.count("imu"))
+
+        def imu(d, _ud):
+            # The IMU's timestamp is the vehicle's clock: rates per second of it, whatever the wall clock did.
+            with s.lock:
+                s.imu_first_us = d.timestamp_us if s.imu_first_us is None else s.imu_first_us
+                s.imu_last_us = d.timestamp_us
+            s.count("imu")
+
+        self.telemetry.subscribe_imu(imu)
         self.telemetry.subscribe_attitude_quaternion(lambda _d, _u: s.count("attitude_quaternion"))
         self.telemetry.subscribe_armed(lambda _d, _u: s.count("armed"))
         self.telemetry.subscribe_flight_mode(lambda _d, _u: s.count("flight_mode"))
@@ -138,9 +148,9 @@ def wall_from_config(path: str | None) -> tuple[float, float]:
     return float(cfg["surface"]["x_ned"]), float(cfg["contact_offset_m"])
 
 
-def report_counts(v: Vehicle, since: float) -> None:
-    """One line of how many callbacks each Telemetry stream delivered, and the rate (wall Hz)."""
-    dt = time.monotonic() - since
-    with v.state.lock:
-        rates = {k: round(n / dt, 2) for k, n in sorted(v.state.counts.items())}
-    log("rates " + json.dumps(rates))
+def report_counts(v: Vehicle) -> None:
+    """One JSON line: callbacks per Telemetry stream since connecting, over the vehicle time they span (s)."""
+    s = v.state
+    with s.lock:
+        span = 0.0 if s.imu_first_us is None else (s.imu_last_us - s.imu_first_us) / 1e6
+        log("telemetry " + json.dumps({"span_s": span, "counts": dict(sorted(s.counts.items()))}))

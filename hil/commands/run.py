@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING
 from rich.console import Console
 from rich.table import Table
 
-from hil.scenario import Scenario, load_scenario
+from hil.px4.autopilot import check_profile
+from hil.scenario import Scenario, ScenarioError, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from hil.runner import RunResult, StartInfo
@@ -109,6 +110,10 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
     scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    for path, sc in scenarios:
+        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
+        if why is not None:
+            raise ScenarioError(f"{path}: {why}")
     from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
     wall0 = time.monotonic()

@@ -76,7 +76,7 @@ class LinksCfg(_Model):
     """Per-channel routing, the CAN bus, and the link profile: ``native`` (the harness's lockstep protocol)
     or ``px4-offboard`` (the plant side behaves as PX4 for an offboard application; hil.px4)."""
 
-    profile: str = "native"
+    profile: Literal["native", "px4-offboard"] = "native"
     route: RouteCfg = RouteCfg()
     can: CanBusCfg = CanBusCfg()
 

@@ -59,7 +59,7 @@ def check_profile(profile: str, clock_mode: str) -> str | None:
     if profile == PROFILE_NAME and clock_mode != "realtime":
         return (
             f"links.profile {PROFILE_NAME} needs --clock realtime: the offboard application runs on its own "
-            "clock and knows nothing of lockstep ticks (clock.mode is lockstep)"
+            f"clock and knows nothing of lockstep ticks (clock: {clock_mode})"
         )
     return None
 

@@ -1,0 +1,312 @@
+"""The px4-offboard profile: PX4's rules on the emulated autopilot, and real MAVSDK apps docking through it.
+
+The first tests drive ``hil.px4.Px4Autopilot`` with real MAVLink frames (packed and parsed by pymavlink)
+and sim time; the rest run ``hil run`` with the examples of examples/mavsdk_offboard (the real ``mavsdk``
+package, real UDP, real MuJoCo) in real time and read the recordings back.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hil.px4 import Px4Autopilot
+from hil.px4.telemetry import DEFAULT_RATES_HZ
+from hil.rundata import load
+from tests.conftest import SCENARIOS, hil
+
+pytest.importorskip("mavsdk", reason="the examples need the real mavsdk package")
+
+ATTITUDE_APP = f"{sys.executable} examples/mavsdk_offboard/attitude_dock.py --connect {{mavlink_url}} --config {{config}}"
+POSITION_APP = f"{sys.executable} examples/mavsdk_offboard/position_dock.py --connect {{mavlink_url}} --config {{config}}"
+_APP = mavlink2.MAVLink(None, srcSystem=1, srcComponent=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER)
+_RX = mavlink2.MAVLink(None)
+
+
+def _wire(msg: Any) -> Any:
+    """``msg`` as the autopilot receives it: packed by the app's encoder, parsed from the bytes."""
+    return _RX.parse_buffer(msg.pack(_APP))[0]
+
+
+def _autopilot() -> Px4Autopilot:
+    ap = Px4Autopilot(np.array([0.5, 0.0, -1.0]), 0.0, 0.01, 0.0005, 0.2857)
+    for t in range(0, 50_000, 10_000):  # mocap at 100 Hz: the estimator has a position
+        ap.step(t)
+        ap.sensor("mocap", t, {"pos": np.array([0.5, 0.0, -1.0]), "q": np.array([1.0, 0, 0, 0])})
+    return ap
+
+
+def _command(ap: Px4Autopilot, command: int, *params: float) -> Any:
+    p = list(params) + [0.0] * (7 - len(params))
+    msg = mavlink2.MAVLink_command_long_message(1, 1, command, 0, *p)
+    acks = [m for m in ap.receive(_wire(msg)) if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 1
+    return acks[0]
+
+
+def _attitude_setpoint(ap: Px4Autopilot) -> None:
+    msg = mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.2857)
+    ap.receive(_wire(msg))
+
+
+def _stream(ap: Px4Autopilot, t0: int, t1: int, period_us: int = 50_000) -> int:
+    """Setpoints at 20 Hz (MAVSDK's rate) from t0 to t1 (sim us); returns the time of the last one."""
+    t = t0
+    last = t0
+    while t <= t1:
+        ap.step(t)
+        if (t - t0) % period_us == 0:
+            _attitude_setpoint(ap)
+            last = t
+        t += 1000
+    return last
+
+
+def test_offboard_before_any_setpoint_is_refused_with_px4s_result_code() -> None:
+    ap = _autopilot()
+    assert _command(ap, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_ACCEPTED
+    ack = _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, 1, 6)
+    assert ack.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED  # PX4 Commander: mode change denied
+    assert ap.nav == "HOLD"
+    # half a second of stream is not yet PX4's "> 2 Hz for over a second"
+    _stream(ap, 100_000, 600_000)
+    assert _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, 1, 6).result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    _stream(ap, 601_000, 1_200_000)
+    assert _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, 1, 6).result == mavlink2.MAV_RESULT_ACCEPTED
+    hb = ap.heartbeat()
+    assert hb.autopilot == mavlink2.MAV_AUTOPILOT_PX4 and hb.custom_mode == 6 << 16
+    assert hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+@pytest.mark.parametrize(("action", "fallback"), [(0, "LAND"), (1, "HOLD"), (2, "RTL")])
+def test_setpoint_stream_that_stops_engages_the_failsafe_after_com_of_loss_t(
+    action: int, fallback: str
+) -> None:
+    ap = _autopilot()
+    set_action = mavlink2.MAVLink_param_set_message(
+        1, 1, b"COM_OBL_ACT", float(np.int32(action).view(np.float32)), mavlink2.MAV_PARAM_TYPE_INT32
+    )
+    (value,) = ap.receive(_wire(set_action))
+    assert value.get_type() == "PARAM_VALUE" and value.param_id == "COM_OBL_ACT"
+    _command(ap, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    _stream(ap, 100_000, 1_300_000)
+    assert _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, 1, 6).result == mavlink2.MAV_RESULT_ACCEPTED
+    last = _stream(ap, 1_301_000, 3_000_000)
+    t = 3_001_000
+    while ap.failsafe_at_us is None and t < 6_000_000:
+        ap.step(t)
+        t += 1000
+    assert ap.failsafe_at_us is not None
+    timeout_us = ap.params["COM_OF_LOSS_T"] * 1e6
+    assert timeout_us < ap.failsafe_at_us - last <= timeout_us + 1000  # the first step past the timeout
+    assert ap.nav == fallback
+    kinds = [k for k, _, _ in ap.events]
+    assert "failsafe" in kinds
+
+
+def test_parameters_read_as_mavsdk_reads_them() -> None:
+    ap = _autopilot()
+    read = mavlink2.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1)
+    (v,) = ap.receive(_wire(read))
+    assert v.param_id == "COM_OF_LOSS_T" and v.param_value == pytest.approx(1.0)
+    listing = ap.receive(_wire(mavlink2.MAVLink_param_request_list_message(1, 1)))
+    names = {m.param_id for m in listing}
+    assert {"COM_OF_LOSS_T", "COM_OBL_ACT", "MPC_THR_HOVER", "EKF2_NOAID_TOUT"} <= names
+    assert all(m.param_count == len(listing) for m in listing)
+
+
+def test_mocap_loss_dead_reckons_then_flags_then_invalidates_local_position() -> None:
+    ap = _autopilot()
+    flags: dict[str, Any] = {}
+    t = 50_000
+    while t <= 6_000_000:  # no mocap after 50 ms; IMU and attitude keep coming
+        ap.sensor("attitude", t, {"q": np.array([1.0, 0, 0, 0]), "rates": np.zeros(3)})
+        ap.sensor("imu", t, {"acc": np.array([0.0, 0.0, -9.81]), "gyro": np.zeros(3)})
+        sent = {m.get_type(): m for m in ap.step(t)}
+        for name in ("ODOMETRY", "LOCAL_POSITION_NED", "SYS_STATUS"):
+            if name in sent:
+                flags.setdefault(name, []).append((t, sent[name]))
+        t += 4000
+    odo = flags["ODOMETRY"]
+    assert all(m.quality == 0 for t, m in odo)  # dead reckoning from the first missed sample
+    vision = mavlink2.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    health = [(t, bool(m.onboard_control_sensors_health & vision)) for t, m in flags["SYS_STATUS"]]
+    assert all(ok == (t <= 40_000 + 200_000) for t, ok in health)  # vision timeout 0.2 s
+    last_lpos = flags["LOCAL_POSITION_NED"][-1][0]
+    assert 40_000 + 4_900_000 < last_lpos <= 40_000 + 5_000_000  # EKF2_NOAID_TOUT: position invalid
+
+
+# -- real MAVSDK apps through the profile ----------------------------------------------------------------
+_RUNS: dict[str, tuple[Path, Any]] = {}
+
+
+def _run(tmp: Path, key: str, scenario: Path, controller: str, *extra: str) -> tuple[Path, Any]:
+    if key not in _RUNS:
+        out = tmp / key
+        res = hil(
+            "run", str(scenario), "--out", str(out), "--controller", controller, "-q", *extra, timeout=400
+        )
+        assert res.returncode in (0, 1), res.stdout + res.stderr
+        (rec,) = sorted(out.glob("*.mcap"))
+        _RUNS[key] = (rec, res)
+    return _RUNS[key]
+
+
+def _from_ctrl(run: Any, name: str) -> list[tuple[float, dict[str, Any]]]:
+    return [(t / 1e6, d) for t, d in run.rows(f"/bus/mavlink/{name}") if d["direction"] == "ctrl->plant"]
+
+
+def _to_ctrl(run: Any, name: str) -> list[tuple[float, dict[str, Any]]]:
+    return [(t / 1e6, d) for t, d in run.rows(f"/bus/mavlink/{name}") if d["direction"] == "plant->ctrl"]
+
+
+@pytest.fixture(scope="module")
+def attitude_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    return _run(
+        tmp_path_factory.mktemp("px4"), "attitude", SCENARIOS / "dock_wall_offboard.yaml", ATTITUDE_APP
+    )
+
+
+@pytest.mark.timeout(420)
+def test_dock_wall_offboard_passes_and_shows_arm_offboard_stream_and_docking(
+    attitude_run: tuple[Path, Any],
+) -> None:
+    rec, res = attitude_run
+    assert res.returncode == 0, res.stdout
+    run = load(rec)
+    checks = {c["name"]: c for c in run.checks()}
+    for name in ("contact_established", "no_rebound", "docked_for"):
+        assert checks[name]["passed"], checks[name]
+    acks = _to_ctrl(run, "COMMAND_ACK")
+    arm = [t for t, d in acks if d["command"] == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and d["result"] == 0]
+    modes = [(t, d["result"]) for t, d in acks if d["command"] == mavlink2.MAV_CMD_DO_SET_MODE]
+    assert arm, "no accepted arm command"
+    accepted = [t for t, r in modes if r == mavlink2.MAV_RESULT_ACCEPTED]
+    assert accepted and accepted[0] >= arm[0]
+    # The example asks before its stream has run a second, PX4 refuses, the example streams on and asks again.
+    assert modes[0][1] == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    rows = [(t / 1e6, d) for t, d in run.rows("/sim/mode") if "px4_mode" in d]
+    assert any(d["px4_mode"] == "OFFBOARD" and d["armed"] for _, d in rows)
+    sp = [t for t, _ in _from_ctrl(run, "SET_ATTITUDE_TARGET") if t >= accepted[0]]
+    span = run.end_s - accepted[0]
+    assert len(sp) / span > 20.0  # the stream: MAVSDK's 20 Hz plus the app's own sends
+    assert max(np.diff(sp)) < 0.5  # never below PX4's 2 Hz
+    hb = _to_ctrl(run, "HEARTBEAT")
+    assert all(d["autopilot"] == mavlink2.MAV_AUTOPILOT_PX4 for _, d in hb)
+    assert any(d["custom_mode"] == 6 << 16 and d["base_mode"] & 128 for _, d in hb)
+
+
+@pytest.mark.timeout(420)
+def test_every_mavsdk_telemetry_stream_the_examples_use_delivers_at_its_rate(
+    attitude_run: tuple[Path, Any],
+) -> None:
+    rec, _ = attitude_run
+    log = rec.with_suffix(".controller.log").read_text()
+    last = [json.loads(m) for m in re.findall(r"telemetry (\{.*\})", log)][-1]
+    span, counts = last["span_s"], last["counts"]
+    assert span > 10.0
+    expected = {  # MAVSDK callback -> the MAVLink stream it comes from (PX4 onboard-mode rate, Hz)
+        "position_velocity_ned": DEFAULT_RATES_HZ["LOCAL_POSITION_NED"],
+        "odometry": DEFAULT_RATES_HZ["ODOMETRY"],
+        "attitude_euler": DEFAULT_RATES_HZ["ATTITUDE"],
+        "attitude_quaternion": DEFAULT_RATES_HZ["ATTITUDE_QUATERNION"],
+        "imu": DEFAULT_RATES_HZ["HIGHRES_IMU"],
+        "named_value_float": 2 * DEFAULT_RATES_HZ["NAMED_VALUE_FLOAT"],  # TAC_FRONT and TAC_BACK
+        "landed_state": DEFAULT_RATES_HZ["EXTENDED_SYS_STATE"],
+        "health": DEFAULT_RATES_HZ["HEARTBEAT"],  # MAVSDK publishes health, armed, mode per HEARTBEAT
+        "armed": DEFAULT_RATES_HZ["HEARTBEAT"],
+        "flight_mode": DEFAULT_RATES_HZ["HEARTBEAT"],
+    }
+    for name, hz in expected.items():
+        got = counts.get(name, 0) / span
+        assert 0.8 * hz <= got <= 1.2 * hz + 1.0, (name, got, hz)
+
+
+@pytest.mark.timeout(420)
+def test_mocap_blackout_app_sees_dead_reckoned_position_from_start_to_contact(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    rec, res = _run(
+        tmp_path_factory.mktemp("px4"), "loss", SCENARIOS / "dock_position_loss_offboard.yaml", ATTITUDE_APP
+    )
+    run = load(rec)
+    (w,) = [w for w in run.fault_windows() if w.name == "mocap_blackout"]
+    assert w.end_s is not None
+    truth = run.truth()
+    first_contact = float(truth["t"][np.flatnonzero(truth["contact"])[0]])
+    assert abs(w.end_s - first_contact) <= 0.02  # the blackout ends at contact
+    odo = _to_ctrl(run, "ODOMETRY")
+    mocap_period = 0.01
+    inside = [d["quality"] for t, d in odo if w.start_s + 1.5 * mocap_period < t < w.end_s]
+    outside = [d["quality"] for t, d in odo if t < w.start_s or t > w.end_s + mocap_period]
+    assert inside and all(q == 0 for q in inside)  # dead-reckoned, said so, for the whole blackout
+    assert outside and all(q == 100 for q in outside)  # fused before and after
+    lpos = [t for t, _ in _to_ctrl(run, "LOCAL_POSITION_NED") if w.start_s < t < w.end_s]
+    assert len(lpos) / (w.end_s - w.start_s) > 20  # position keeps coming: dead reckoning, not silence
+    est = _to_ctrl(run, "ESTIMATOR_STATUS")
+    rel = mavlink2.ESTIMATOR_POS_HORIZ_REL
+    assert all(not d["flags"] & rel for t, d in est if w.start_s + 0.2 < t < w.end_s)
+    # The verdict is reported with its checks, pass or fail: the app's behaviour under the fault.
+    assert res.returncode in (0, 1)
+    names = {c["name"] for c in run.checks()}
+    assert {"fault_took_effect", "docked_within", "no_rebound", "contact_speed"} <= names
+    assert "docked_within" in res.stdout
+
+
+@pytest.mark.timeout(420)
+def test_app_that_stops_streaming_gets_the_failsafe_after_the_timeout(tmp_path: Path) -> None:
+    data = yaml.safe_load((SCENARIOS / "dock_wall_offboard.yaml").read_text())
+    data.update(name="offboard_loss", duration_s=8, checks=[])
+    sc = tmp_path / "offboard_loss.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    rec, _ = _run(tmp_path, "stop", sc, ATTITUDE_APP + " --stop-after 2")
+    run = load(rec)
+    fs = [(t / 1e6, d) for t, d in run.rows("/fault/state") if d.get("fault") == "px4_offboard_loss"]
+    assert len(fs) == 1
+    t_fs, d = fs[0]
+    last_sp = _from_ctrl(run, "SET_ATTITUDE_TARGET")[-1][0]
+    assert d["counters"]["last_setpoint_s"] == pytest.approx(last_sp, abs=1e-6)
+    assert 1.0 < t_fs - last_sp <= 1.001  # COM_OF_LOSS_T = 1 s, checked every 1 ms physics step
+    modes = [(t / 1e6, d["px4_mode"]) for t, d in run.rows("/sim/mode") if "px4_mode" in d]
+    assert "LAND" in [m for t, m in modes if t >= t_fs], modes  # COM_OBL_ACT = 0: Land
+    hb = [d["custom_mode"] for t, d in _to_ctrl(run, "HEARTBEAT") if t > t_fs]
+    assert hb and all(m == (4 << 16 | 6 << 24) for m in hb)  # AUTO.LAND on the wire
+
+
+@pytest.mark.timeout(420)
+def test_position_velocity_example_docks(tmp_path: Path) -> None:
+    rec, res = _run(tmp_path, "position", SCENARIOS / "dock_wall_offboard.yaml", POSITION_APP)
+    run = load(rec)
+    checks = {c["name"]: c for c in run.checks()}
+    for name in ("contact_established", "contact_speed", "no_rebound", "docked_for"):
+        assert checks[name]["passed"], checks[name]
+    targets = _from_ctrl(run, "SET_POSITION_TARGET_LOCAL_NED")
+    assert len(targets) > 100 and not _from_ctrl(run, "SET_ATTITUDE_TARGET")
+
+
+def test_unknown_profile_and_lockstep_px4_are_exit_2_with_one_line(tmp_path: Path) -> None:
+    res = hil("run", str(SCENARIOS / "dock_wall.yaml"), "--profile", "px5", "--out", str(tmp_path))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown profile 'px5'" in lines[0], res.stderr
+    res = hil(
+        "run", str(SCENARIOS / "dock_wall_offboard.yaml"), "--clock", "lockstep", "--out", str(tmp_path)
+    )
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "needs --clock realtime" in lines[0] and "own clock" in lines[0], res.stderr
+    bad = yaml.safe_load((SCENARIOS / "dock_wall_offboard.yaml").read_text())
+    bad["links"]["profile"] = "px4"
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
+    res = hil("run", str(tmp_path / "bad.yaml"), "--out", str(tmp_path))
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert "links.profile" in res.stderr and "px4-offboard" in res.stderr
+    assert not list(tmp_path.glob("*.mcap"))
