@@ -209,25 +209,32 @@ def test_every_mavsdk_telemetry_stream_the_examples_use_delivers_at_its_rate(
     attitude_run: tuple[Path, Any],
 ) -> None:
     rec, _ = attitude_run
+    run = load(rec)
+    rates = dict(DEFAULT_RATES_HZ)
+    for _, d in _from_ctrl(run, "COMMAND_LONG"):  # what MAVSDK asked for (it sets EXTENDED_SYS_STATE to 1 Hz)
+        if d["command"] == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and (d["param2"] or 0) > 0:
+            name = mavlink2.mavlink_map[int(d["param1"])].msgname
+            rates[name] = 1e6 / d["param2"]
     log = rec.with_suffix(".controller.log").read_text()
     last = [json.loads(m) for m in re.findall(r"telemetry (\{.*\})", log)][-1]
     span, counts = last["span_s"], last["counts"]
     assert span > 10.0
-    expected = {  # MAVSDK callback -> the MAVLink stream it comes from (PX4 onboard-mode rate, Hz)
-        "position_velocity_ned": DEFAULT_RATES_HZ["LOCAL_POSITION_NED"],
-        "odometry": DEFAULT_RATES_HZ["ODOMETRY"],
-        "attitude_euler": DEFAULT_RATES_HZ["ATTITUDE"],
-        "attitude_quaternion": DEFAULT_RATES_HZ["ATTITUDE_QUATERNION"],
-        "imu": DEFAULT_RATES_HZ["HIGHRES_IMU"],
-        "named_value_float": 2 * DEFAULT_RATES_HZ["NAMED_VALUE_FLOAT"],  # TAC_FRONT and TAC_BACK
-        "landed_state": DEFAULT_RATES_HZ["EXTENDED_SYS_STATE"],
-        "health": DEFAULT_RATES_HZ["HEARTBEAT"],  # MAVSDK publishes health, armed, mode per HEARTBEAT
-        "armed": DEFAULT_RATES_HZ["HEARTBEAT"],
-        "flight_mode": DEFAULT_RATES_HZ["HEARTBEAT"],
+    assert rates["EXTENDED_SYS_STATE"] == 1.0 and run.has("/bus/mavlink/EXTENDED_SYS_STATE")
+    expected = {  # MAVSDK callback -> its MAVLink stream: PX4's onboard-mode rate or the one MAVSDK set (Hz)
+        "position_velocity_ned": rates["LOCAL_POSITION_NED"],
+        "odometry": rates["ODOMETRY"],
+        "attitude_euler": rates["ATTITUDE"],
+        "attitude_quaternion": rates["ATTITUDE_QUATERNION"],
+        "imu": rates["HIGHRES_IMU"],
+        "named_value_float": 2 * rates["NAMED_VALUE_FLOAT"],  # TAC_FRONT and TAC_BACK
+        "landed_state": rates["EXTENDED_SYS_STATE"],
+        "health": rates["HEARTBEAT"],  # MAVSDK publishes health, armed and flight mode per HEARTBEAT
+        "armed": rates["HEARTBEAT"],
+        "flight_mode": rates["HEARTBEAT"],
     }
     for name, hz in expected.items():
         got = counts.get(name, 0) / span
-        assert 0.8 * hz <= got <= 1.2 * hz + 1.0, (name, got, hz)
+        assert 0.9 * hz <= got <= 1.1 * hz + 0.1, (name, got, hz)
 
 
 @pytest.mark.timeout(420)
