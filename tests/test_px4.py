@@ -317,3 +317,30 @@ def test_unknown_profile_and_lockstep_px4_are_exit_2_with_one_line(tmp_path: Pat
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
     assert "links.profile" in res.stderr and "px4-offboard" in res.stderr
     assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_docs_telemetry_table_is_the_code_s() -> None:
+    doc = (SCENARIOS.parent / "docs" / "px4-offboard.md").read_text()
+    table = dict(re.findall(r"^\| ([A-Z_]+) \| ([0-9.]+) \|", doc, flags=re.M))
+    assert {k: float(v) for k, v in table.items()} == DEFAULT_RATES_HZ
+
+
+def test_hostile_frames_get_px4_answers_not_a_crash() -> None:
+    ap = _autopilot()
+    nan = float("nan")
+    assert _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, nan, nan, nan).result == mavlink2.MAV_RESULT_UNSUPPORTED
+    assert (
+        _command(ap, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, nan, nan).result
+        == mavlink2.MAV_RESULT_UNSUPPORTED
+    )
+    assert _command(ap, 31999).result == mavlink2.MAV_RESULT_UNSUPPORTED
+    assert ap.receive(_wire(mavlink2.MAVLink_param_request_read_message(1, 1, b"NO_SUCH", -1))) == []
+    assert ap.receive(_wire(mavlink2.MAVLink_param_request_read_message(1, 1, b"", 9999))) == []
+    bad_set = mavlink2.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 1e9, mavlink2.MAV_PARAM_TYPE_REAL32)
+    (held,) = ap.receive(_wire(bad_set))
+    assert held.param_value == pytest.approx(1.0)  # out of range: the value held is the answer
+    target = mavlink2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0, *([nan] * 11))
+    assert ap.receive(_wire(target)) == [] and ap.sp_count == 0  # nothing usable in it
+    loud = mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 7.0)
+    ap.receive(_wire(loud))
+    assert ap.sp.attitude is not None and ap.sp.attitude[3] == 1.0  # thrust clamped to full scale

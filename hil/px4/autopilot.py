@@ -128,7 +128,8 @@ class Px4Autopilot:
         if kind == "SET_ATTITUDE_TARGET":
             sp = protocol.decode_attitude_target(msg)
             if sp is not None:
-                self._setpoint(_Setpoint(attitude=(sp.roll, sp.pitch, sp.yaw, float(msg.thrust))))
+                thrust = min(1.0, max(0.0, float(msg.thrust)))
+                self._setpoint(_Setpoint(attitude=(sp.roll, sp.pitch, sp.yaw, thrust)))
             return []
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             target = _decode_target(msg, self.est.yaw())
@@ -174,7 +175,7 @@ class Px4Autopilot:
 
     def _command(self, msg: Any) -> list[Any]:
         c = int(msg.command)
-        p1, p2, p3 = float(msg.param1), float(msg.param2), float(msg.param3)
+        p1, p2, p3 = (float(v) if math.isfinite(v) else -1.0 for v in (msg.param1, msg.param2, msg.param3))
         ok, rejected, denied = (
             _R.MAV_RESULT_ACCEPTED,
             _R.MAV_RESULT_TEMPORARILY_REJECTED,
