@@ -6,7 +6,7 @@
 name: dock_position_loss_offboard
 description: Offboard app docks with mocap off for the last 0.4 m, until contact.
 seed: 1
-duration_s: 20
+duration_s: 22
 world:
   wall: {x_m: 2.312}
 start: {pos: [0.5, 0.0, 1.0]}

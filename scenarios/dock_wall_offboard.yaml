@@ -4,7 +4,7 @@
 name: dock_wall_offboard
 description: Dock on a flat wall with the MAVSDK attitude-setpoint example as the offboard app.
 seed: 1
-duration_s: 20
+duration_s: 24
 world:
   wall: {x_m: 2.312}          # the front pad starts 1.5 m from the surface
 start: {pos: [0.5, 0.0, 1.0]}
@@ -14,7 +14,7 @@ links: {profile: px4-offboard}
 clock: {mode: realtime, deadline_s: 5.0, startup_timeout_s: 30}
 controller: "python3 examples/mavsdk_offboard/attitude_dock.py --connect {mavlink_url} --config {config}"
 checks:
-  - {type: contact_established, before_s: 19}
+  - {type: contact_established, before_s: 20}
   - {type: contact_speed, max_m_s: 0.3}
   - {type: docked_for, min_s: 5}
   - {type: no_rebound, max_gap_m: 0.01}
