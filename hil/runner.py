@@ -35,7 +35,6 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from controllers.model import VehicleModel
 from faults.engine import FaultEngine
-from hil import topics
 from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
@@ -58,7 +57,8 @@ from hil.plant import (
     model_xml,
 )
 from hil.px4 import PROFILE_NAME, Px4Autopilot, check_profile
-from hil.record import Recorder
+from hil.record import topics
+from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from hil.px4 import Px4Autopilot
 from hil.px4.telemetry import DEFAULT_RATES_HZ
-from hil.rundata import load
+from hil.record import load
 from tests.conftest import SCENARIOS, hil
 
 pytest.importorskip("mavsdk", reason="the examples need the real mavsdk package")
