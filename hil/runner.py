@@ -253,6 +253,11 @@ class Runner:
             raise ScenarioError(why)
         if profile != PROFILE_NAME:
             return None
+        if isinstance(self.controller_spec, str) and self.controller_spec in BUILTIN_CONTROLLERS:
+            raise ScenarioError(
+                f"controller: {self.controller_spec} speaks the native protocol, not PX4's; links.profile "
+                f"{PROFILE_NAME} needs an offboard application (a command line using {{mavlink_url}})"
+            )
         start = world_to_ned(np.array(self.sc.start.pos))
         v = self.plant.vehicle
         return Px4Autopilot(

@@ -201,6 +201,11 @@ def test_dock_wall_offboard_passes_and_shows_arm_offboard_stream_and_docking(
     assert max(np.diff(sp)) < 0.5  # never below PX4's 2 Hz
     hb = _to_ctrl(run, "HEARTBEAT")
     assert all(d["autopilot"] == mavlink2.MAV_AUTOPILOT_PX4 for _, d in hb)
+    asked = [
+        t for t, d in _from_ctrl(run, "COMMAND_LONG") if d["command"] == mavlink2.MAV_CMD_REQUEST_MESSAGE
+    ]
+    (version,) = [d for _, d in _to_ctrl(run, "AUTOPILOT_VERSION")]  # MAVSDK asks once at connect
+    assert asked and version["flight_sw_version"] >> 16 == (1 << 8 | 13)
     assert any(d["custom_mode"] == 6 << 16 and d["base_mode"] & 128 for _, d in hb)
 
 
@@ -317,6 +322,11 @@ def test_unknown_profile_and_lockstep_px4_are_exit_2_with_one_line(tmp_path: Pat
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
     assert "links.profile" in res.stderr and "px4-offboard" in res.stderr
     assert not list(tmp_path.glob("*.mcap"))
+    res = hil(
+        "run", str(SCENARIOS / "dock_wall_offboard.yaml"), "--controller", "baseline", "--out", str(tmp_path)
+    )
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert "native protocol" in res.stderr and "offboard application" in res.stderr
 
 
 def test_docs_telemetry_table_is_the_code_s() -> None:
