@@ -744,7 +744,7 @@ class Runner:
         self.link.flush()
         for kind, at, payload in self.px4.events:
             if kind == "mode":  # PX4 mode / arming changes, beside the true contact mode they leave as it was
-                row = {"mode": "PI" if self._last_contact else "FF", "x_surface": math.nan, **payload}
+                row = {"mode": "PI" if self._last_contact else "FF", **payload}
                 self.rec.write_json(topics.MODE, at, row)
                 self.log(
                     "info", f"px4: {payload['event']} (mode {payload['px4_mode']}, armed {payload['armed']})"
