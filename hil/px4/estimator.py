@@ -74,6 +74,7 @@ class Estimator:
         self.q = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
     def attitude(self, q: np.ndarray, rates: np.ndarray) -> None:
+        """Take the attitude (FRD in NED) and body rates (rad/s FRD) of an attitude frame."""
         self.q = np.asarray(q, dtype=float)
         self.rates = np.asarray(rates, dtype=float)
 

@@ -1,7 +1,8 @@
 """The emulated PX4's parameters and the MAVLink parameter protocol MAVSDK uses (read at connect, get/set).
 
-Values are PX4 v1.13's defaults except where the vehicle differs (MPC_THR_HOVER: the ASLquad hovers at
-0.65 kg x 9.81 / 22.32 N). INT32 values travel bytewise in PARAM_VALUE's float, as PX4 sends them.
+Values are PX4 v1.13's defaults except where the vehicle differs (MPC_THR_HOVER, set per run from the
+vehicle's mass: the ASLquad hovers at 0.65 kg x 9.81 / 22.32 N = 0.2857). INT32 values travel bytewise in
+PARAM_VALUE's float, as PX4 sends them.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ DEFAULTS: dict[str, tuple[float, int, tuple[float, float] | None]] = {
     "EKF2_NOAID_TOUT": (5_000_000, _I, (500_000, 10_000_000)),  # us of dead reckoning before pos invalid
     "MIS_TAKEOFF_ALT": (2.5, _F, (0.0, 3.0)),  # m above home
     "MPC_LAND_SPEED": (0.7, _F, (0.1, 2.0)),  # m/s
-    "MPC_THR_HOVER": (0.6377 / 2.232, _F, (0.1, 0.8)),  # normalised thrust that hovers
+    "MPC_THR_HOVER": (0.5, _F, (0.1, 0.8)),  # normalised hover thrust; Px4Autopilot sets the vehicle's
     "MPC_XY_P": (0.95, _F, (0.0, 2.0)),  # 1/s position gain
     "MPC_Z_P": (1.0, _F, (0.0, 1.5)),
     "MPC_XY_VEL_P_ACC": (1.8, _F, (1.2, 5.0)),  # 1/s velocity gain (acceleration per m/s)
