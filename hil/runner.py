@@ -627,7 +627,8 @@ class Runner:
             self._stop_controller()
             for hook in self.end_hooks:
                 hook(self)
-        self.trace.deadline_misses = clock.stats.misses
+        # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
+        self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
         final = self._finish(rec, v)

@@ -28,3 +28,4 @@ checks:
   - {type: contact_speed, max_m_s: 0.3}
   - {type: docked_for, min_s: 3}
   - {type: max_tilt, bound_deg: 20}
+  - {type: deadline_misses, max: 0}   # px4-offboard: setpoint gaps > 0.5 s (below 2 Hz) in offboard

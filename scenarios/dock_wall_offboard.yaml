@@ -20,3 +20,4 @@ checks:
   - {type: no_rebound, max_gap_m: 0.01}
   - {type: max_pitch_in_contact}   # rule (12)
   - {type: max_tilt, bound_deg: 20}
+  - {type: deadline_misses, max: 0}   # px4-offboard: setpoint gaps > 0.5 s (below 2 Hz) in offboard

@@ -108,6 +108,7 @@ def test_setpoint_stream_that_stops_engages_the_failsafe_after_com_of_loss_t(
     timeout_us = ap.params["COM_OF_LOSS_T"] * 1e6
     assert timeout_us < ap.failsafe_at_us - last <= timeout_us + 1000  # the first step past the timeout
     assert ap.nav == fallback
+    assert ap.stream_gaps == 1  # the stream's stop is one deadline miss of the real-time app
     kinds = [k for k, _, _ in ap.events]
     assert "failsafe" in kinds
 
@@ -183,7 +184,7 @@ def test_dock_wall_offboard_passes_and_shows_arm_offboard_stream_and_docking(
     assert res.returncode == 0, res.stdout
     run = load(rec)
     checks = {c["name"]: c for c in run.checks()}
-    for name in ("contact_established", "no_rebound", "docked_for"):
+    for name in ("contact_established", "no_rebound", "docked_for", "deadline_misses"):
         assert checks[name]["passed"], checks[name]
     acks = _to_ctrl(run, "COMMAND_ACK")
     arm = [t for t, d in acks if d["command"] == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and d["result"] == 0]

@@ -103,6 +103,8 @@ class Px4Autopilot:
         self._cmd: tuple[float, float, float, float] | None = None
         self._last_pos_us = -POS_CONTROL_PERIOD_US
         self._lost = False
+        self.stream_gaps = 0  # offboard setpoint gaps over MAX_GAP_S: the real-time app's deadline misses
+        self._gap_open = False
 
     @staticmethod
     def url(port: int) -> str:
@@ -153,6 +155,7 @@ class Px4Autopilot:
         if self.sp_last_us is None or t - self.sp_last_us > MAX_GAP_S * 1e6:
             self.sp_stream_start_us = t
         self.sp_last_us = t
+        self._gap_open = False
         self.sp_count += 1
         kind = "attitude" if sp.attitude is not None else "position"
         old = "attitude" if self.sp.attitude is not None else ("position" if self.sp.target else None)
@@ -292,6 +295,10 @@ class Px4Autopilot:
         """Advance to ``t_us``: offboard-loss check, control, and the telemetry due now."""
         self.t_us = t_us
         if self.nav == "OFFBOARD" and self.armed:
+            last = self.sp_last_us if self.sp_last_us is not None else t_us
+            if not self._gap_open and t_us - last > MAX_GAP_S * 1e6:
+                self._gap_open = True
+                self.stream_gaps += 1
             if not self.offboard_available():
                 if not self._lost:
                     self._lost = True
