@@ -355,3 +355,42 @@ def test_hostile_frames_get_px4_answers_not_a_crash() -> None:
     loud = mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 7.0)
     ap.receive(_wire(loud))
     assert ap.sp.attitude is not None and ap.sp.attitude[3] == 1.0  # thrust clamped to full scale
+
+
+_RAW_APP = """
+import sys, time
+from pymavlink import mavutil
+host, port = sys.argv[1].split("://")[1].split(":")
+m = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=1, source_component=191)
+deadline = time.monotonic() + 30
+while time.monotonic() < deadline:
+    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    if m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2) is not None:
+        break
+# offboard before any setpoint: PX4 must refuse
+m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+while time.monotonic() < deadline:
+    ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+    if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
+        print("ack", ack.result, flush=True)
+        break
+time.sleep(60)
+"""
+
+
+@pytest.mark.timeout(300)
+def test_offboard_before_any_setpoint_refused_over_the_link(tmp_path: Path) -> None:
+    app = tmp_path / "raw_app.py"
+    app.write_text(_RAW_APP)
+    data = yaml.safe_load((SCENARIOS / "dock_wall_offboard.yaml").read_text())
+    data.update(name="offboard_refused", duration_s=3, checks=[])
+    sc = tmp_path / "refused.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    rec, _ = _run(tmp_path, "refused", sc, f"{sys.executable} {app} {{mavlink_url}}")
+    run = load(rec)
+    assert not _from_ctrl(run, "SET_ATTITUDE_TARGET") and not _from_ctrl(run, "SET_POSITION_TARGET_LOCAL_NED")
+    acks = [d for _, d in _to_ctrl(run, "COMMAND_ACK") if d["command"] == mavlink2.MAV_CMD_DO_SET_MODE]
+    assert [d["result"] for d in acks] == [mavlink2.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert "ack 1" in rec.with_suffix(".controller.log").read_text()
+    modes = [d["px4_mode"] for _, d in run.rows("/sim/mode") if "px4_mode" in d]
+    assert "OFFBOARD" not in modes
