@@ -287,7 +287,8 @@ def test_app_that_stops_streaming_gets_the_failsafe_after_the_timeout(tmp_path: 
     t_fs, d = fs[0]
     last_sp = _from_ctrl(run, "SET_ATTITUDE_TARGET")[-1][0]
     assert d["counters"]["last_setpoint_s"] == pytest.approx(last_sp, abs=1e-6)
-    assert 1.0 < t_fs - last_sp <= 1.001  # COM_OF_LOSS_T = 1 s, checked every 1 ms physics step
+    gap_us = round((t_fs - last_sp) * 1e6)
+    assert 1_000_000 < gap_us <= 1_001_000  # COM_OF_LOSS_T = 1 s, checked every 1 ms physics step
     modes = [(t / 1e6, d["px4_mode"]) for t, d in run.rows("/sim/mode") if "px4_mode" in d]
     assert "LAND" in [m for t, m in modes if t >= t_fs], modes  # COM_OBL_ACT = 0: Land
     hb = [d["custom_mode"] for t, d in _to_ctrl(run, "HEARTBEAT") if t > t_fs]

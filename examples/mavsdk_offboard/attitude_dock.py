@@ -46,13 +46,13 @@ def main() -> None:
         )
 
     v.start_offboard(send)
-    t0 = time.monotonic()
+    t0 = v.vehicle_time()
     contact_n = wall_n - offset  # CoG north when the front pad touches
     touched_at = None
     push = -math.atan(a.force_n / (a.mass * G))
-    last_report = t0
+    last_report = time.monotonic()
     while True:
-        t = time.monotonic() - t0
+        t = v.vehicle_time() - t0
         if t > a.stop_after:
             log("stopping the setpoint stream (test of PX4's offboard-loss failsafe)")
             v.offboard.destroy()

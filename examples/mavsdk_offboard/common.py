@@ -108,6 +108,12 @@ class Vehicle:
         self.telemetry.subscribe_landed_state(lambda _d, _u: s.count("landed_state"))
         self.direct.subscribe_message("NAMED_VALUE_FLOAT", tactile)
 
+    def vehicle_time(self) -> float:
+        """The vehicle's clock (s): the newest HIGHRES_IMU timestamp. Trajectories run on it, so a vehicle
+        (or simulator) slower than the wall clock still sees the approach speed asked for."""
+        with self.state.lock:
+            return 0.0 if self.state.imu_last_us is None else self.state.imu_last_us / 1e6
+
     def wait_health(self, timeout_s: float = 30.0) -> None:
         """Until PX4 reports local position OK (the position estimate offboard needs)."""
         limit = time.monotonic() + timeout_s

@@ -41,12 +41,12 @@ def main() -> None:
         )
 
     v.start_offboard(send)
-    t0 = time.monotonic()
+    t0 = v.vehicle_time()
     contact_n = wall_n - offset
     touched = False
-    last_report = t0
+    last_report = time.monotonic()
     while True:
-        t = time.monotonic() - t0
+        t = v.vehicle_time() - t0
         with s.lock:
             n = s.pos[0]
         if not touched and (s.tac_front > 0.05 or n >= contact_n - 0.002):
