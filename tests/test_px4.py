@@ -395,3 +395,67 @@ def test_offboard_before_any_setpoint_refused_over_the_link(tmp_path: Path) -> N
     assert "ack 1" in rec.with_suffix(".controller.log").read_text()
     modes = [d["px4_mode"] for _, d in run.rows("/sim/mode") if "px4_mode" in d]
     assert "OFFBOARD" not in modes
+
+
+def _closed_loop(ap: Px4Autopilot, plant: Any, sensors: Any, t0: int, t1: int, each: Any = None) -> list[Any]:
+    """Step the real MuJoCo plant with the emulated PX4 in the loop from t0 to t1 (sim us)."""
+    truths = []
+    t = t0
+    while t < t1:
+        ap.step(t)
+        if each is not None:
+            each(t)
+        cmd = ap.command()
+        if cmd is not None:
+            plant.set_command(*cmd)
+        due = sensors.due(t)
+        if due:
+            tr = plant.truth()
+            for ch in due:
+                f = sensors.sample(ch, tr)
+                ap.sensor(f.channel, f.t_us, f.data)
+        plant.step()
+        t = plant.t_us
+        if t % 100_000 == 0:
+            truths.append(plant.truth())
+    return truths
+
+
+@pytest.mark.timeout(300)
+def test_emulated_position_controller_holds_and_steps_on_the_real_plant() -> None:
+    from hil.plant import Plant, VehicleParams, World
+    from hil.sensors import SensorNoise, SensorRates, SensorSuite
+
+    plant = Plant(World(wall=None), VehicleParams())
+    start = np.array([0.0, 0.0, 1.0])
+    plant.reset(start)
+    sensors = SensorSuite(np.random.default_rng(3), SensorNoise(), SensorRates())
+    ap = Px4Autopilot(np.array([0.0, 0.0, -1.0]), 0.0, 0.01, 0.0005, 0.65 * 9.81 / 22.32)
+    _closed_loop(ap, plant, sensors, 0, 500_000)
+    assert _command(ap, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_ACCEPTED
+    hold = _closed_loop(ap, plant, sensors, plant.t_us, 3_000_000)
+    assert ap.nav == "HOLD"
+    assert max(float(np.linalg.norm(tr.pos - start)) for tr in hold) < 0.02  # HOLD holds (m)
+    mask = 0b110111111000  # position only, yaw
+    target = mavlink2.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 1, mask, 0.5, 0.0, -1.0, *[0.0] * 8
+    )
+
+    def stream(t: int) -> None:
+        if t % 50_000 == 0:
+            ap.receive(_wire(target))
+
+    _closed_loop(ap, plant, sensors, plant.t_us, 4_200_000, stream)
+    assert _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, 1, 6).result == mavlink2.MAV_RESULT_ACCEPTED
+    step = _closed_loop(ap, plant, sensors, plant.t_us, 12_200_000, stream)
+    north = np.array([tr.pos[0] for tr in step])  # world x = north
+    assert north.max() < 0.5 * 1.25  # overshoot under 25 % of the 0.5 m step
+    assert abs(north[-1] - 0.5) < 0.03 and abs(step[-1].pos[2] - 1.0) < 0.03
+    # Land: descends at MPC_LAND_SPEED; Hold again: stops.
+    assert _command(ap, mavlink2.MAV_CMD_NAV_LAND).result == mavlink2.MAV_RESULT_ACCEPTED
+    land = _closed_loop(ap, plant, sensors, plant.t_us, 13_400_000)
+    vz = (land[-1].pos[2] - land[-4].pos[2]) / 0.3
+    # about MPC_LAND_SPEED: the velocity integrator is still taking up the plant's drag (1.25 1/s)
+    assert ap.nav == "LAND" and vz == pytest.approx(-0.7, abs=0.15)
+    assert _command(ap, mavlink2.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == mavlink2.MAV_RESULT_ACCEPTED
+    assert ap.nav == "HOLD" and ap.heartbeat().custom_mode == 4 << 16 | 3 << 24
