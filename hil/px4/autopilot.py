@@ -27,7 +27,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from hil.links import protocol
-from hil.links.udp import LOOPBACK
 from hil.px4 import modes, telemetry
 from hil.px4.estimator import Estimator
 from hil.px4.params import Params
@@ -107,9 +106,11 @@ class Px4Autopilot:
         self._gap_open = False
 
     @staticmethod
-    def url(port: int) -> str:
-        """The connection URL handed to the application as {mavlink_url}: MAVSDK's format."""
-        return f"udpout://{LOOPBACK}:{port}"
+    def url(link_url: str) -> str:
+        """The harness's link URL (``udp:HOST:PORT``, ``serial:DEVICE:BAUD``) in MAVSDK's format, handed to
+        the application as {mavlink_url}: ``udpout://HOST:PORT`` (it sends first), ``serial://DEVICE:BAUD``."""
+        scheme, _, rest = link_url.partition(":")
+        return f"udpout://{rest}" if scheme == "udp" else f"{scheme}://{rest}"
 
     # -- inputs -------------------------------------------------------------------------------------
     def sensor(self, channel: str, t_us: int, data: dict[str, Any]) -> None:
