@@ -12,10 +12,8 @@ import json
 import math
 import os
 import shlex
-import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +32,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from faults.engine import FaultEngine
+from hil import controller_process
 from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
@@ -67,7 +66,6 @@ from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
-BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
 EXTERNAL = "external"  # --controller external: no process is started, the unit is on the link
 #: datagrams the plant reads per control tick at most: genuine traffic is a handful, so a flood spends it
 #: and the tick's answer deadline (wall time) then ends the run as "link flooded"
@@ -98,7 +96,7 @@ class RunResult:
     @property
     def realtime_factor(self) -> float:
         """Sim time over the wall time of the simulated loop (start-up and shut-down excluded)."""
-        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else math.inf
+        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else 0.0  # 0: the loop never ran
 
 
 @dataclass(frozen=True)
@@ -110,43 +108,7 @@ class StartInfo:
     controller_pid: int
     recording: Path
     gcs_port: int | None = None  # the ground-station endpoint (hil.gcs), None when off
-
-
-def controller_command(
-    spec: str | list[str], mavlink_url: str, config: Path, model: Path | None = None
-) -> list[str]:
-    """The argv of the controller: a built-in name, or any command line.
-
-    ``model``: a VehicleModel YAML (e.g. identified attitude parameters) handed to a built-in as ``--model``.
-
-    A command line may use ``{mavlink_url}`` and ``{config}``; both are also in the environment as
-    HIL_MAVLINK_URL and HIL_CONFIG. Raises ScenarioError when the program does not exist.
-    """
-    if isinstance(spec, str) and spec in BUILTIN_CONTROLLERS:
-        return [
-            sys.executable,
-            "-m",
-            "controllers.node",
-            "--controller",
-            spec,
-            "--mavlink",
-            mavlink_url,
-            "--config",
-            str(config),
-        ] + ([] if model is None else ["--model", str(model)])
-    argv = shlex.split(spec) if isinstance(spec, str) else list(spec)
-    if not argv:
-        raise ScenarioError(
-            f"controller: empty command (expected one of {', '.join(BUILTIN_CONTROLLERS)} or a command line)"
-        )
-    argv = [a.replace("{mavlink_url}", mavlink_url).replace("{config}", str(config)) for a in argv]
-    exe = argv[0]
-    found = shutil.which(exe) if os.sep not in exe else (exe if os.access(exe, os.X_OK) else None)
-    if found is None:
-        raise ScenarioError(
-            f"controller: command {exe!r} not found (expected one of {', '.join(BUILTIN_CONTROLLERS)} or an executable)"
-        )
-    return argv
+    can: dict[str, Any] | None = None  # the CAN bus (interface, channel, port, route), None when unrouted
 
 
 def _link_options(
@@ -268,6 +230,9 @@ class Runner:
         self._decoded: set[str] = set()
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
         self._answered_ms = -1
+        self._wrong_stamp: tuple[int, str] | None = (
+            None  # (tick, an answer stamped otherwise): named in the verdict
+        )
         self._answer_wall = 0.0
         self.loop_wall_s = 0.0
         self._last_contact: bool | None = None
@@ -331,7 +296,10 @@ class Runner:
             raise ScenarioError(why)
         if profile != PROFILE_NAME:
             return None
-        if isinstance(self.controller_spec, str) and self.controller_spec in BUILTIN_CONTROLLERS:
+        spec = self.controller_spec
+        if isinstance(spec, str) and (
+            spec in controller_process.registered_names() or controller_process.is_law_spec(spec)
+        ):
             raise ScenarioError(
                 f"controller: {self.controller_spec} speaks the native protocol, not PX4's; links.profile "
                 f"{PROFILE_NAME} needs an offboard application (a command line using {{mavlink_url}})"
@@ -523,7 +491,10 @@ class Runner:
                     self.log("warning", "setpoint with a non-finite field rejected")
                     continue
                 if self.lockstep and sp.t_ms != tick_ms:
-                    continue  # an answer to an older tick, after its deadline passed
+                    if sp.t_ms > self._answered_ms and (self._wrong_stamp or (-1,))[0] != tick_ms:
+                        self._wrong_stamp = (tick_ms, f"answered tick {tick_ms} with time_boot_ms {sp.t_ms}")
+                        self.log("warning", f"setpoint ignored: {self._wrong_stamp[1]}")
+                    continue  # not this tick's answer (a duplicate of an answered one is not named)
                 apply_us = self.plant.t_us + self.sc.clock.compute_delay_us
                 self._pending.append((apply_us, sp))
                 assert self.rec is not None
@@ -557,8 +528,7 @@ class Runner:
         code = self.proc.poll()
         if code is None:
             return None
-        how = f"signal {-code}" if code < 0 else f"code {code}"
-        return f"controller exited ({how}) at t={self.plant.t_us / 1e6:.3f} s"
+        return controller_process.describe_exit(code, self.plant.t_us / 1e6)
 
     def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
@@ -660,6 +630,8 @@ class Runner:
             err = self._controller_alive()
             if err:
                 return err
+            for hook in self.wait_hooks:  # the ground station answers from the moment it is bound
+                hook(self)
             frames = self.link.poll(0.05)
             self._log_refused()
             for f in frames:
@@ -682,36 +654,26 @@ class Runner:
         path = self.out_dir / f"{self.sc.name}-s{self.seed}-{stamp}-{os.getpid()}.mcap"
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
-        surface = self.world.surface_x()
-        cfg_path.write_text(
-            json.dumps(
-                {
-                    "surface": None
-                    if surface is None
-                    else {"type": "plane", "x_ned": surface, "normal_ned": [-1, 0, 0]},
-                    "contact_offset_m": CONTACT_OFFSET_M,
-                    # Guard polyhedra (the paper's P_o: each obstacle grown by its margin), NED boxes.
-                    "guards_ned": [
-                        {
-                            "center": list(world_to_ned(np.array(o.center))),
-                            "half_size": [h + o.guard_margin_m for h in o.half_size],
-                        }
-                        for o in self.sc.world.obstacles
-                    ],
-                    "control_period_s": self.ctrl_period_us / 1e6,
-                    "lockstep": self.mode == "lockstep",
-                    "can": self.can.open(),  # bus parameters when a channel is routed over CAN
-                }
-            )
-        )
+        can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
         self.link, url = self._open_link()
+        # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
         argv = (
             []
             if self.external
-            else controller_command(self.controller_spec, url, cfg_path, self.controller_model)
+            else controller_process.controller_command(
+                self.controller_spec, url, cfg_path, self.controller_model
+            )
         )
-        if self.key_file is not None and self.controller_spec in BUILTIN_CONTROLLERS:
+        if self.key_file is not None and argv[1:3] == ["-m", "controllers.node"]:
             argv += ["--signing-key", str(self.key_file)]
+        cfg = controller_process.config_for(
+            self.sc,
+            control_period_s=self.ctrl_period_us / 1e6,
+            lockstep=self.mode == "lockstep",
+            can=can_bus,
+            contact_offset_m=CONTACT_OFFSET_M,
+        )
+        controller_process.write_config(cfg_path, cfg)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -744,6 +706,7 @@ class Runner:
                         "plant_port": str(getattr(self.link, "port", "")),
                         "link": self.link.describe(),
                         "signing": "on" if self.key is not None else "off",
+                        "can": json.dumps(can_bus),  # null when no channel is routed over CAN
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
@@ -771,6 +734,7 @@ class Runner:
                                 pid,
                                 path,
                                 self.gcs.port if self.gcs else None,
+                                can_bus,
                             )
                         )
                     run_error = self._loop(clock, t0_wall_ns // 1000)
@@ -943,6 +907,11 @@ class Runner:
                     return (
                         f"controller unresponsive: no answer to the tick at t={t / 1e6:.3f} s "
                         f"within {self.sc.clock.deadline_s:g} s"
+                        + (
+                            f": {self._wrong_stamp[1]}"
+                            if self._wrong_stamp and self._wrong_stamp[0] == tick_ms
+                            else ""
+                        )
                     )
             elif self.px4 is None and not clock.lockstep:
                 self.link.flush()
@@ -950,6 +919,10 @@ class Runner:
                 if self.link.refused_new:
                     self._log_refused()
             plant.step()
+            unstable = plant.new_warning()
+            if unstable:  # MuJoCo reset or overflowed: the rest of the run would measure nothing real
+                self.log("error", unstable)
+                return unstable
             clock.advance()
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
@@ -1086,18 +1059,8 @@ class Runner:
         return None
 
     def _stop_controller(self) -> None:
-        p = self.proc
-        if p is None or p.poll() is not None:
-            return
-        try:
-            p.send_signal(signal.SIGCONT)  # a hung (SIGSTOPped) controller must be able to see SIGTERM
-            p.terminate()
-            p.wait(timeout=3)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=3)
-        except ProcessLookupError:
-            pass
+        if self.proc is not None:
+            controller_process.stop(self.proc)
 
     def _finish(self, rec: Recorder, v: Verdict) -> Path:
         t = self.plant.t_us
@@ -1146,13 +1109,13 @@ def run(scenario: Scenario, out_dir: Path, **kw: Any) -> RunResult:
 
 
 def check_table(results: list[CheckResult]) -> list[tuple[str, str, str, str]]:
-    """Rows (name, measured, bound, PASS/FAIL) for printing."""
+    """Rows (name, measured, bound, PASS/FAIL/not evaluated) for printing."""
     return [
         (
             r.name,
-            f"{r.measured:.4g} {r.unit}".strip(),
+            f"{r.measured:.4g} {r.unit}".strip() if r.evaluated else "-",
             f"{r.bound:.4g} {r.unit}".strip(),
-            "PASS" if r.passed else "FAIL",
+            "PASS" if r.passed else "FAIL" if r.evaluated else "not evaluated",
         )
         for r in results
     ]

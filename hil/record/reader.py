@@ -6,17 +6,16 @@
 - :func:`read_json` / :func:`read_proto` return one topic's messages with their sim time.
 
 A finished recording is read through its summary and chunk indexes (``make_reader``, CRCs checked). A
-``.partial`` left by a crash (or any file without a usable footer) is first rebuilt with
-:func:`hil.record.repair.recover` into a temporary file, so a reader sees exactly what ``hil recover``
-keeps, and the stop reason is reported. Payloads stay as bytes until a topic is asked for (JSON
-decoded once, then cached). Unknown topics are still listed with their counts and rates.
+``.partial`` left by a crash (or any file without a usable footer) is read in one linear pass, CRCs
+checked, over the records :func:`hil.record.repair.kept` keeps, so a reader sees exactly what
+``hil recover`` keeps, and the stop reason is reported. Payloads stay as bytes until a topic is asked
+for (JSON decoded once, then cached). Unknown topics are still listed with their counts and rates.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,13 +23,14 @@ from typing import Any, TypeVar
 
 import numpy as np
 import yaml
+from google.protobuf.message import DecodeError
 from google.protobuf.message import Message as ProtoMessage
 from mcap.reader import make_reader
 from mcap.records import Attachment as McapAttachment
 from mcap.records import Channel, Message, Metadata, Schema
 
 from hil.record import RECORDING_METADATA, RecordingError, topics
-from hil.record.repair import TORN, TolerantScan, check_file, recover
+from hil.record.repair import RECOVERED_MARK, TORN, TolerantScan, check_file, describe, kept
 from hil.scenario import Scenario, ScenarioError, parse_scenario
 
 _P = TypeVar("_P", bound=ProtoMessage)
@@ -63,6 +63,7 @@ class RecordingSummary:
     end_log_time_ns: int | None
     profile: str = ""
     truncated: bool = False
+    library: str = ""  # the header's; hil.record.repair.recover appends RECOVERED_MARK
 
 
 _NEUTRAL_WORDS = {"summary", "status", "report"}
@@ -80,6 +81,7 @@ class Topic:
     message_encoding: str
     t_us: list[int] = field(default_factory=list)
     data: list[bytes] = field(default_factory=list)
+    source: str = ""  # the recording's path, for error messages
     _json: list[dict[str, Any]] | None = None
 
     @property
@@ -102,11 +104,23 @@ class Topic:
         """Payloads decoded as JSON (cached); raises RecordingError on a non-JSON topic."""
         if self._json is None:
             if self.message_encoding != "json":
-                raise RecordingError(f"topic {self.name!r} is {self.message_encoding}, not JSON")
-            try:
-                self._json = [json.loads(d) for d in self.data]
-            except ValueError as e:
-                raise RecordingError(f"topic {self.name!r} holds a message that is not JSON ({e})") from None
+                raise RecordingError(
+                    f"{self.source}: topic {self.name!r} is {self.message_encoding}, not JSON"
+                )
+            out = []
+            for i, d in enumerate(self.data):
+                try:
+                    m = json.loads(d)
+                except ValueError as e:
+                    raise RecordingError(
+                        f"{self.source}: topic {self.name!r}: message {i} is not JSON ({e})"
+                    ) from None
+                if not isinstance(m, dict):
+                    raise RecordingError(
+                        f"{self.source}: topic {self.name!r}: message {i} is not a JSON object"
+                    )
+                out.append(m)
+            self._json = out
         return self._json
 
     def rows(self) -> list[tuple[int, dict[str, Any]]]:
@@ -125,7 +139,8 @@ class Attachment:
 
 @dataclass(frozen=True)
 class FaultWindow:
-    """A fault's active interval in sim seconds; ``end_s`` is None when it never ended in the file."""
+    """A fault's active interval in sim seconds; ``end_s`` is None when it never ended in the file;
+    ``detail``: its state at the end of the interval (counters, took_effect, end reason)."""
 
     name: str
     start_s: float
@@ -143,12 +158,22 @@ class Run:
     truncated: bool
     stop_reason: str
     profile: str
+    library: str
     t0_wall_ns: int
     metadata: dict[str, dict[str, str]]
     attachments: dict[str, Attachment]
     topics: dict[str, Topic]
 
+    def __post_init__(self) -> None:
+        for t in self.topics.values():
+            t.source = str(self.path)
+
     # ---- generic ----
+    @property
+    def recovered(self) -> bool:
+        """True when the file was rebuilt by ``hil recover`` (:func:`hil.record.repair.recover`)."""
+        return self.library.endswith(RECOVERED_MARK)
+
     @property
     def end_s(self) -> float:
         """Sim time of the last message (s), 0 for an empty recording."""
@@ -238,18 +263,22 @@ class Run:
         return out
 
     def fault_windows(self) -> list[FaultWindow]:
-        """Active intervals of each fault, paired start -> next inactive message of the same name."""
+        """Active intervals of each fault, paired start -> next inactive message of the same name. A
+        window's detail is the fault's state at its end (the end event's counters, e.g.
+        frames_suppressed=163, took_effect=True), or at the run-end summary for a fault still active."""
         open_: dict[str, tuple[float, str]] = {}
         out: list[FaultWindow] = []
+        last: dict[str, str] = {}  # latest detail of each fault (the run-end summary when there is one)
         for t, name, active, detail in self.fault_events():
+            last[name] = detail
             if active is None:
                 continue
             if active and name not in open_:
                 open_[name] = (t, detail)
             elif not active and name in open_:
-                t0, det = open_.pop(name)
-                out.append(FaultWindow(name, t0, t, det))
-        out.extend(FaultWindow(n, t0, None, det) for n, (t0, det) in open_.items())
+                t0, _ = open_.pop(name)
+                out.append(FaultWindow(name, t0, t, detail))
+        out.extend(FaultWindow(n, t0, None, last.get(n, det)) for n, (t0, det) in open_.items())
         return sorted(out, key=lambda w: w.start_s)
 
     def checks(self) -> list[dict[str, Any]]:
@@ -318,7 +347,7 @@ def _detail(d: dict[str, Any]) -> str:
             parts.extend(f"{k2}={v2:g}" if isinstance(v2, float) else f"{k2}={v2}" for k2, v2 in v.items())
         else:
             parts.append(f"{k}={v}")
-    return ", ".join(parts)[:160]
+    return ", ".join(parts)
 
 
 def _finished_reader_summary(path: Path) -> Any | None:
@@ -326,7 +355,7 @@ def _finished_reader_summary(path: Path) -> Any | None:
     with open(path, "rb") as f:
         try:
             return make_reader(f).get_summary()
-        except TORN:
+        except (*TORN, OSError):  # OSError: a file shorter than magic + footer makes it seek before 0
             return None
 
 
@@ -341,10 +370,20 @@ def _t0_from_metadata(path: Path, metadata: dict[str, dict[str, str]]) -> int:
     raise RecordingError(f"{path}: no t0_wall_ns in metadata {RECORDING_METADATA!r} or 'run'")
 
 
-def summary(path: Path) -> RecordingSummary:
+def summary(path: Path | str) -> RecordingSummary:
     """Describe a recording: channels with schema names and counts, metadata, attachment names,
-    and whether it is finished and indexed. A ``.partial`` is scanned up to its torn tail."""
+    and whether it is finished and indexed. A ``.partial`` is scanned up to its torn tail.
+    Raises RecordingError (one line naming the file) for anything that is not a readable MCAP."""
     path = Path(path)
+    try:
+        return _summary(path)
+    except RecordingError:
+        raise
+    except Exception as e:  # untrusted bytes: mcap's reader raises many types on a corrupt summary
+        raise RecordingError(f"{path}: unreadable recording ({describe(e)})") from None
+
+
+def _summary(path: Path) -> RecordingSummary:
     check_file(path)
     summ = _finished_reader_summary(path)
     if summ is not None:
@@ -370,6 +409,7 @@ def summary(path: Path) -> RecordingSummary:
             start_log_time_ns=stats.message_start_time if stats and total else None,
             end_log_time_ns=stats.message_end_time if stats and total else None,
             profile=header.profile,
+            library=header.library,
         )
     scan = TolerantScan(path)
     schemas: dict[int, Schema] = {}
@@ -407,6 +447,7 @@ def summary(path: Path) -> RecordingSummary:
         end_log_time_ns=end,
         profile=scan.header.profile if scan.header else "",
         truncated=scan.truncated,
+        library=scan.header.library if scan.header else "",
     )
 
 
@@ -457,35 +498,81 @@ def _read_indexed(
     return found, metadata, attachments
 
 
+def _read_scan(
+    path: Path, scan: TolerantScan, only: set[str] | None
+) -> tuple[dict[str, Topic], dict[str, dict[str, str]], dict[str, Attachment]]:
+    """A ``.partial`` read in one linear pass over the records :func:`hil.record.repair.kept` keeps:
+    the same topics, messages, metadata and attachments as the file ``hil recover`` would write."""
+    schemas: dict[int, Schema] = {}
+    by_channel: dict[int, Topic] = {}
+    found: dict[str, Topic] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, Attachment] = {}
+    messages: dict[str, list[tuple[int, bytes]]] = {}
+    for record in kept(scan):
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            if only is not None and record.topic not in only:
+                continue
+            top = found.get(record.topic)
+            if top is None:
+                sc = schemas.get(record.schema_id)
+                top = found[record.topic] = Topic(
+                    record.topic, sc.name if sc else "", sc.encoding if sc else "", record.message_encoding
+                )
+                messages[record.topic] = []
+            by_channel[record.id] = top
+        elif isinstance(record, Message):
+            top = by_channel.get(record.channel_id)
+            if top is not None:
+                messages[top.name].append((record.log_time, bytes(record.data)))
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, McapAttachment):
+            attachments[record.name] = Attachment(record.name, record.media_type, bytes(record.data))
+    t0 = _t0_from_metadata(path, metadata)
+    for name, rows in messages.items():
+        rows.sort(key=lambda r: r[0])  # stable: file order within a log time, as the index gives
+        found[name].t_us = [(t - t0) // 1000 for t, _ in rows]
+        found[name].data = [d for _, d in rows]
+    return found, metadata, attachments
+
+
 def load(path: Path | str, topics: Iterable[str] | None = None) -> Run:
     """Load a recording, finished or truncated, with every topic or only ``topics``; raises
     RecordingError (one line naming the file) if it is unreadable."""
     path = Path(path)
-    only = None if topics is None else set(topics)
-    s = summary(path)
-    stop_reason = ""
-    truncated = s.truncated
     try:
-        if s.finished:
-            found, metadata, attachments = _read_indexed(path, only)
-        else:
-            with tempfile.TemporaryDirectory(prefix="hil-review-") as tmp:
-                fixed = Path(tmp) / "recovered.mcap"
-                rep = recover(path, fixed)
-                stop_reason = rep.stop_reason or ("no footer" if rep.truncated else "")
-                truncated = truncated or rep.truncated
-                found, metadata, attachments = _read_indexed(fixed, only)
+        return _load(path, None if topics is None else set(topics))
     except RecordingError:
         raise
-    except Exception as e:  # mcap raises a variety of errors on corrupt input
-        raise RecordingError(f"{path}: unreadable recording ({type(e).__name__}: {e})") from None
+    except Exception as e:  # untrusted bytes: mcap raises a variety of errors on corrupt input
+        raise RecordingError(f"{path}: unreadable recording ({describe(e)})") from None
+
+
+def _load(path: Path, only: set[str] | None) -> Run:
+    check_file(path)
+    if _finished_reader_summary(path) is not None:
+        s = _summary(path)
+        found, metadata, attachments = _read_indexed(path, only)
+        finished, indexed, truncated, stop_reason = True, s.indexed, False, ""
+        profile, library = s.profile, s.library
+    else:
+        scan = TolerantScan(path)
+        found, metadata, attachments = _read_scan(path, scan, only)
+        finished = indexed = False
+        truncated, stop_reason = scan.truncated, scan.stop_reason
+        profile = scan.header.profile if scan.header else ""
+        library = scan.header.library if scan.header else ""
     return Run(
         path=path,
-        finished=s.finished,
-        indexed=s.indexed,
+        finished=finished,
+        indexed=indexed,
         truncated=truncated,
         stop_reason=stop_reason,
-        profile=s.profile,
+        profile=profile,
+        library=library,
         t0_wall_ns=_t0_from_metadata(path, metadata),
         metadata=metadata,
         attachments=attachments,
@@ -502,18 +589,21 @@ def _topic(path: Path | str, topic: str) -> Topic:
 
 def read_json(path: Path | str, topic: str) -> list[tuple[int, dict[str, Any]]]:
     """All messages of a JSON topic as ``(sim_time_us, payload)``, in log-time order (see :func:`load`)."""
-    try:
-        return _topic(path, topic).rows()
-    except RecordingError as e:
-        if str(e).startswith(str(path)):
-            raise
-        raise RecordingError(f"{path}: {e}") from None
+    return _topic(path, topic).rows()
 
 
 def read_proto(path: Path | str, topic: str, message_type: type[_P]) -> list[tuple[int, _P]]:
     """All messages of a protobuf topic as ``(sim_time_us, message)``, in log-time order."""
     t = _topic(path, topic)
-    return [(us, message_type.FromString(data)) for us, data in zip(t.t_us, t.data, strict=True)]
+    out = []
+    for i, (us, data) in enumerate(zip(t.t_us, t.data, strict=True)):
+        try:
+            out.append((us, message_type.FromString(data)))
+        except DecodeError as e:
+            raise RecordingError(
+                f"{path}: topic {topic!r}: message {i} is not a {message_type.__name__} ({e})"
+            ) from None
+    return out
 
 
 def trajectory_distance(a: Run, b: Run) -> tuple[np.ndarray, np.ndarray]:
