@@ -277,7 +277,7 @@ def test_mocap_blackout_app_sees_dead_reckoned_position_from_start_to_contact(
 @pytest.mark.timeout(420)
 def test_app_that_stops_streaming_gets_the_failsafe_after_the_timeout(tmp_path: Path) -> None:
     data = yaml.safe_load((SCENARIOS / "dock_wall_offboard.yaml").read_text())
-    data.update(name="offboard_loss", duration_s=8, checks=[])
+    data.update(name="offboard_loss", duration_s=8, checks=[], mission={"hover": {}})
     sc = tmp_path / "offboard_loss.yaml"
     sc.write_text(yaml.safe_dump(data))
     rec, _ = _run(tmp_path, "stop", sc, ATTITUDE_APP + " --stop-after 2")
@@ -384,7 +384,7 @@ def test_offboard_before_any_setpoint_refused_over_the_link(tmp_path: Path) -> N
     app = tmp_path / "raw_app.py"
     app.write_text(_RAW_APP)
     data = yaml.safe_load((SCENARIOS / "dock_wall_offboard.yaml").read_text())
-    data.update(name="offboard_refused", duration_s=3, checks=[])
+    data.update(name="offboard_refused", duration_s=3, checks=[], mission={"hover": {}})
     sc = tmp_path / "refused.yaml"
     sc.write_text(yaml.safe_dump(data))
     rec, _ = _run(tmp_path, "refused", sc, f"{sys.executable} {app} {{mavlink_url}}")
