@@ -55,6 +55,7 @@ class ControlInput:
     ref: Reference
     dt: float = 0.02
     tactile_fresh: bool = True  # False: no recent tactile reading, contact is unknown (not "no contact")
+    sigma_x: float = 0.0  # 1-sigma uncertainty of x_lon[0] (m): grows while mocap is lost
 
 
 @dataclass

@@ -227,6 +227,7 @@ class Runtime:
             ref=ref,
             dt=self.config.control_period_s,
             tactile_fresh=self.est.tactile_age_s() <= self.est.tactile_timeout_s,
+            sigma_x=e.sigma_pos if xs is not None else 0.0,  # no surface: no gap to be unsure of
         )
         t0 = time.perf_counter()
         try:

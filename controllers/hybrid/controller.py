@@ -111,7 +111,9 @@ class HybridOnline:
         self._dock_plan = None
         self._touchdown = None
 
-    def _touchdown_phase(self, mode: Mode, s_lon: MPCSolution, x_lon: np.ndarray, fresh: bool) -> bool:
+    def _touchdown_phase(
+        self, mode: Mode, s_lon: MPCSolution, x_lon: np.ndarray, fresh: bool, sigma_x: float = 0.0
+    ) -> bool:
         """Whether this tick belongs to the touch-down: the last samples of a docking, before the touch.
 
         Why: the docking sequences FF^k PI^(N-k) must reach x = 0 exactly at a sample with |xdot| <= dx_min.
@@ -130,7 +132,11 @@ class HybridOnline:
         So once the MPC's plan docks within TOUCHDOWN_STEPS samples (or, on a tick without a feasible
         sequence, the last docking plan's touch is that close), the input comes from the PI mode's MPC at
         the pinned state (x = xdot = 0, staying in contact): the vehicle presses towards the surface with
-        the force pitch and touches pushing. It ends on contact (the guard map's PI), after one horizon
+        the force pitch and touches pushing. It also begins, while approaching, once the estimated gap
+        is within ``sigma_x`` (the estimate's 1-sigma, m): with mocap lost the gap is dead-reckoned and can
+        be off by more than the last samples cover (dock_position_loss with mocap noise 5x, IMU noise 3x,
+        seed 1: touched at theta = +0.033 rad while the estimate was 17 mm off and still braking, then 6.3 mm
+        of lift-off). It ends on contact (the guard map's PI), after one horizon
         without it, or when the tactile input is stale (contact unknown: no pressing on a guess).
         """
         N = self.model.N
@@ -147,6 +153,8 @@ class HybridOnline:
             t_plan, k = self._dock_plan
             if self._tick - t_plan < N and k - (self._tick - t_plan) <= TOUCHDOWN_STEPS:
                 self._touchdown = self._tick
+        if self._touchdown is None and float(x_lon[1]) > 0.0 and -float(x_lon[0]) <= sigma_x:
+            self._touchdown = self._tick  # approaching, and the surface may already be there
         return self._touchdown is not None
 
     def predict_delay(self, sub: str, x: np.ndarray, mode: Mode) -> np.ndarray:
@@ -219,7 +227,7 @@ class HybridOnline:
         r_lon = lon_reference(m, self.config, ref, x_lon, N)
         s_lon = self.lon.solve(x_lon, mode_lon, r_lon)
         seq_idx = s_lon.sequence_index if s_lon.feasible else None
-        touchdown = self._touchdown_phase(mode_lon, s_lon, x_lon, inp.tactile_fresh)
+        touchdown = self._touchdown_phase(mode_lon, s_lon, x_lon, inp.tactile_fresh, float(inp.sigma_x))
         if touchdown:
             # the PI mode's MPC from the pinned state (as the PI branch above pins it), staying in contact;
             # lat/alt keep their own (FF) sequences: the auxiliary boolean switches with the guard, not here
