@@ -133,7 +133,7 @@ class HybridOnline:
         sequence, the last docking plan's touch is that close), the input comes from the PI mode's MPC at
         the pinned state (x = xdot = 0, staying in contact): the vehicle presses towards the surface with
         the force pitch and touches pushing. It also begins, while approaching, once the estimated gap
-        is within ``sigma_x`` (the estimate's 1-sigma, m): with mocap lost the gap is dead-reckoned and can
+        is within ``sigma_x`` (the estimate's 1-sigma, m) and that is more than those samples' travel: with mocap lost the gap is dead-reckoned and can
         be off by more than the last samples cover (dock_position_loss with mocap noise 5x, IMU noise 3x,
         seed 1: touched at theta = +0.033 rad while the estimate was 17 mm off and still braking, then 6.3 mm
         of lift-off). It ends on contact (the guard map's PI), after one horizon
@@ -153,8 +153,12 @@ class HybridOnline:
             t_plan, k = self._dock_plan
             if self._tick - t_plan < N and k - (self._tick - t_plan) <= TOUCHDOWN_STEPS:
                 self._touchdown = self._tick
-        if self._touchdown is None and float(x_lon[1]) > 0.0 and -float(x_lon[0]) <= sigma_x:
-            self._touchdown = self._tick  # approaching, and the surface may already be there
+        # Approaching with an estimate less certain than the travel the last TOUCHDOWN_STEPS samples cover
+        # (a mocap blackout), and the surface may already be there. With mocap the window is wider than
+        # sigma_x and this never fires: the docking plan times the touch as before.
+        travel = float(x_lon[1]) * TOUCHDOWN_STEPS * self.model.Ts
+        if self._touchdown is None and 0.0 < travel < sigma_x and -float(x_lon[0]) <= sigma_x:
+            self._touchdown = self._tick
         return self._touchdown is not None
 
     def predict_delay(self, sub: str, x: np.ndarray, mode: Mode) -> np.ndarray:
