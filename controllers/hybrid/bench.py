@@ -9,8 +9,11 @@ shipped tables' envelope, region counts, table size, and ``ratio_vs_<solver>`` (
 
 from __future__ import annotations
 
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +31,53 @@ from controllers.hybrid.mpc import (
     lon_reference,
 )
 from controllers.model import VehicleModel
+
+Stage = Callable[[str], None]  # told the name of each stage as it starts (progress display)
+
+
+def _no_progress(stage: str) -> None:
+    pass
+
+
+class StageProgress:
+    """Progress of the benchmark's stages on stderr (stdout carries the JSON): a rich bar on a terminal,
+    one plain ``bench: [i/n] stage`` line per stage otherwise. Why: the full run takes over a minute."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done = total, 0
+        self._bar: Any = None  # a rich Progress on a terminal
+        if sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.completed}/{task.total}"),
+                TimeElapsedColumn(),
+                console=Console(stderr=True),
+                transient=True,
+            )
+            self._task = self._bar.add_task("bench", total=total)
+            self._bar.start()
+
+    def __call__(self, stage: str) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, completed=self.done, description=stage)
+        else:
+            sys.stderr.write(f"bench: [{self.done + 1}/{self.total}] {stage}\n")
+            sys.stderr.flush()
+        self.done += 1
+
+    def close(self) -> None:
+        """Finish the bar (a no-op for plain lines)."""
+        if self._bar is not None:
+            self._bar.update(self._task, completed=self.total)
+            self._bar.stop()
+
+
+#: stages bench_online reports: feasible cases per subsystem, each solver x subsystem, the explicit law
+N_STAGES = 3 + 3 * len(SOLVERS) + 1
 
 
 @dataclass(frozen=True)
@@ -100,15 +150,22 @@ def feasible_cases(subsystem: str, specs: HybridSpecs, mpc: HybridMPC, n: int, s
     return out
 
 
-def bench_online(n_states: int, seed: int, model: VehicleModel | None = None) -> dict:
-    """Median and p99 step solve time (us) per subsystem and solver on n_states seeded feasible states."""
+def bench_online(
+    n_states: int, seed: int, model: VehicleModel | None = None, progress: Stage = _no_progress
+) -> dict:
+    """Median and p99 step solve time (us) per subsystem and solver on n_states seeded feasible states;
+    ``progress`` is told each of the N_STAGES stages as it starts."""
     specs = build_specs(VehicleModel() if model is None else model)
     result: dict = {"n_states": n_states, "seed": seed, "default_solver": DEFAULT_SOLVER, "solvers": {}}
     ref_mpcs = {s: HybridMPC(getattr(specs, s), DEFAULT_SOLVER) for s in ("lon", "lat", "alt")}
-    cases = {s: feasible_cases(s, specs, ref_mpcs[s], n_states, seed) for s in ("lon", "lat", "alt")}
+    cases = {}
+    for s in ("lon", "lat", "alt"):
+        progress(f"feasible states {s}")
+        cases[s] = feasible_cases(s, specs, ref_mpcs[s], n_states, seed)
     for solver in SOLVERS:
         per: dict = {}
         for sub in ("lon", "lat", "alt"):
+            progress(f"online {solver} {sub}")
             mpc = HybridMPC(getattr(specs, sub), solver)
             for c in cases[sub][:5]:
                 solve_case(mpc, c)  # warm-up
@@ -126,6 +183,7 @@ def bench_online(n_states: int, seed: int, model: VehicleModel | None = None) ->
             }
         per["total_median_us"] = float(sum(per[s]["median_us"] for s in ("lon", "lat", "alt")))
         result["solvers"][solver] = per
+    progress("explicit law (tables, lookups)")
     result.update(_explicit_section(n_states, seed, model))
     return result
 
@@ -148,18 +206,22 @@ def main(argv: list[str] | None = None) -> int:
     stdout (``hil bench controller`` runs this in its own process: the harness never imports controllers)."""
     import argparse
     import json
-    import sys
 
     p = argparse.ArgumentParser(prog="python -m controllers.hybrid.bench")
     p.add_argument("--states", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verify", type=int, default=0)
     args = p.parse_args(argv)
-    result = bench_online(args.states, args.seed)
-    if args.verify:
-        from controllers.hybrid.bench_explicit import verify_explicit
+    progress = StageProgress(N_STAGES + (1 if args.verify else 0))
+    try:
+        result = bench_online(args.states, args.seed, progress=progress)
+        if args.verify:
+            from controllers.hybrid.bench_explicit import verify_explicit
 
-        result["verify"] = verify_explicit(args.verify, args.seed)
+            progress(f"verify explicit vs online ({args.verify} states)")
+            result["verify"] = verify_explicit(args.verify, args.seed)
+    finally:
+        progress.close()
     sys.stdout.write(json.dumps(result) + "\n")
     return 0
 
