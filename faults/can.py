@@ -31,13 +31,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Annotated, Literal
 
-import can
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from hil.links.can import TACTILE_MESSAGES, encode_tactile, load_database
+if TYPE_CHECKING:  # python-can, numpy and the DBC are imported when a fault runs, not when a scenario loads
+    import can
 
-if TYPE_CHECKING:
     from hil.plant import Plant
 
 SENSOR_MESSAGES = (
@@ -191,6 +189,8 @@ class CanFaults:
     """
 
     def __init__(self, cfgs: list[AnyCanFault], seed: int) -> None:
+        import numpy as np
+
         self.faults = [CanFault(c, c.name or f"can:{c.type}#{i}") for i, c in enumerate(cfgs)]
         self.rng = np.random.default_rng([seed, 0xCA4])
         self._last: dict[int, can.Message] = {}  # frame id -> last frame the harness node sent
@@ -214,6 +214,8 @@ class CanFaults:
                 if self._due(f, plant):
                     f.active, f.started_us, f.next_us = True, t, t
                     if isinstance(f.cfg, StuckCfg):
+                        from hil.links.can import load_database
+
                         ids = {load_database().get_message_by_name(m).frame_id for m in f.cfg.messages}
                         f.held = {i: m for i, m in self._last.items() if i in ids}
                     events.append((f, "started"))
@@ -228,6 +230,8 @@ class CanFaults:
 
     def filter(self, msg: can.Message, name: str) -> can.Message | None:
         """The frame the harness's node puts on the bus instead of ``msg`` (DBC message ``name``), or None."""
+        import can
+
         out: can.Message | None = msg
         for f in self.faults:
             if not f.active or out is None:
@@ -258,6 +262,10 @@ class CanFaults:
 
     def disturb(self, t_us: int) -> list[can.Message]:
         """Frames the second node sends at ``t_us`` (sim us): babble on a tactile ID, error frames."""
+        import can
+
+        from hil.links.can import TACTILE_MESSAGES, encode_tactile
+
         out: list[can.Message] = []
         for f in self.faults:
             cfg = f.cfg

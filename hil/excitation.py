@@ -21,8 +21,6 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from hil import topics
-
 if TYPE_CHECKING:
     from hil.runner import Runner
 
@@ -198,6 +196,8 @@ class ExcitationHook:
         self._n += 1
 
     def _write(self, runner: Runner, t_us: int, w: Window, value: float, freq: float) -> None:
+        from hil import topics  # imports the recorder; the scenario model must load without it
+
         assert runner.rec is not None
         if not self._registered:
             runner.rec.register_json(topics.EXCITATION, SCHEMA_NAME, SCHEMA)

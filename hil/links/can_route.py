@@ -28,7 +28,9 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from faults.can import CanFaultCfg
-from hil.links.can import DEFAULT_GROUP, check_group
+
+# hil.links.can (python-can, cantools) is imported inside the two functions that need it, so a scenario
+# loads without it.
 
 CHANNELS = ("attitude", "imu", "mocap", "tactile")
 #: Tactile older than this (sim s) is "contact unknown", which the node treats as no contact.
@@ -60,13 +62,18 @@ class CanBusCfg(_Model):
     @model_validator(mode="after")
     def _group(self) -> CanBusCfg:
         if self.interface == "udp_multicast":
-            check_group(self.channel if self.channel is not None else DEFAULT_GROUP)
+            if self.channel is not None:  # the default group is valid: the model's default skips the import
+                from hil.links.can import check_group
+
+                check_group(self.channel)
         elif self.port:
             raise ValueError(f"port is for udp_multicast only (interface {self.interface})")
         return self
 
     def resolved_channel(self) -> str:
         """The channel with the interface's default filled in."""
+        from hil.links.can import DEFAULT_GROUP
+
         if self.channel is not None:
             return self.channel
         return {"udp_multicast": DEFAULT_GROUP, "virtual": "aerial-hil", "socketcan": "vcan0"}[self.interface]
