@@ -16,17 +16,19 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controllers.base import ControlInput, Controller, Reference
-from controllers.can_input import CanInput
 from controllers.estimator import TACTILE_TIMEOUT_S, Estimator
 from controllers.model import VehicleModel
 from hil.links import protocol
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
+
+if TYPE_CHECKING:  # python-can and cantools (~1 s of import) only for a run whose config has a CAN bus
+    from controllers.can_input import CanInput
 
 log = logging.getLogger("hil-controller")
 CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
@@ -200,7 +202,11 @@ def serve(args: argparse.Namespace) -> int:
         ctrl = ObstacleAvoidance.from_config(ctrl, cfg, model)
     est = Estimator(model, surface_x, offset)
     est.tactile_timeout_s = args.tactile_timeout_s
-    can_in = CanInput.from_config(cfg["can"], est) if cfg.get("can") else None
+    can_in = None
+    if cfg.get("can"):
+        from controllers.can_input import CanInput
+
+        can_in = CanInput.from_config(cfg["can"], est)
     node = Node(ctrl, est, link, surface_x, offset, can_in)
     stop = {"flag": False}
 

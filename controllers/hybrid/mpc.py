@@ -30,11 +30,10 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
-import osqp
-import scipy.sparse as sp
 from scipy.linalg import block_diag
 
 from controllers.base import Reference
@@ -42,6 +41,9 @@ from controllers.hybrid.automaton import Edge, Mode
 from controllers.hybrid.pwa import PWASystem, pwa_system
 from controllers.hybrid.terminal_set import TerminalSet, lqr_terminal_set
 from controllers.model import VehicleModel
+
+if TYPE_CHECKING:
+    import osqp
 
 SOLVERS = ("daqp", "osqp")
 DEFAULT_SOLVER = "daqp"  # measured faster (see bench.py and the report)
@@ -280,6 +282,9 @@ class _SequenceQP:
         self.sense = np.concatenate([np.zeros(N, dtype=np.intc), np.where(self.eq, 5, 0).astype(np.intc)])
         self._osqp: osqp.OSQP | None = None
         if solver == "osqp":
+            import osqp  # with scipy.sparse and jinja2 ~1 s of import: only for the solver that needs it
+            import scipy.sparse as sp
+
             self._osqp = osqp.OSQP()
             Aall = sp.csc_matrix(np.vstack([np.eye(N), self.A]))
             lo, up = self._bounds(np.zeros(self.A.shape[0]), -np.inf)

@@ -119,6 +119,22 @@ def problem_fingerprint(specs: HybridSpecs, N: int) -> str:
     return h.hexdigest()
 
 
+def _cached_fingerprint(specs: HybridSpecs, N: int) -> str:
+    """``problem_fingerprint`` (seconds: it rebuilds every sequence's QP), computed once per problem and
+    code: keyed by the model, config and N, every source file that builds the QPs, and numpy/scipy's
+    versions; a change to any of them computes it afresh."""
+    import scipy
+
+    from controllers.cache import cached_arrays, digest
+
+    here = Path(__file__).resolve().parent
+    sources = [p.read_bytes() for p in sorted(here.glob("*.py"))] + [(here.parent / "model.py").read_bytes()]
+    problem = json.dumps(_problem(specs.model, specs.config, N), sort_keys=True, default=float)
+    key = digest([problem, np.__version__, scipy.__version__, *sources], __file__)
+    got = cached_arrays("fingerprint", key, lambda: {"sha256": np.array(problem_fingerprint(specs, N))})
+    return str(got["sha256"])
+
+
 def _pack(name: str, a: np.ndarray) -> np.ndarray:
     """File form of a table field: only the first input of the U law (the full law is ~16 MB at N = 10)
     and the upper triangle of the symmetric Q_r."""
@@ -390,7 +406,7 @@ def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Ta
                 )
     if got.get("N") != N:
         raise TableError(f"{path}: built for horizon N = {got.get('N')}, this controller has N = {N}")
-    if header.get("fingerprint") != problem_fingerprint(specs, N):
+    if header.get("fingerprint") != _cached_fingerprint(specs, N):
         raise TableError(f"{path}: problem fingerprint differs (mpc.py's QPs or references changed): rebuild")
     return _tables_of(path, npz, specs)
 

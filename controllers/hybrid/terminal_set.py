@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from scipy.optimize import linprog
+
+from controllers.cache import cached_arrays, digest
 
 
 def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -32,6 +33,8 @@ _BOX = 1e6  # bound on every coordinate in the LPs: HiGHS may report an unbounde
 
 def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> float:
     """max c'z s.t. H z <= h, |z_i| <= 1e6 (HiGHS); a huge value means unbounded; -inf if infeasible."""
+    from scipy.optimize import linprog  # ~0.3 s of import; a cached terminal set needs no LP
+
     res = linprog(-c, A_ub=H, b_ub=h, bounds=[(-_BOX, _BOX)] * H.shape[1], method="highs")
     if res.status == 0:
         return float(-res.fun)
@@ -77,6 +80,8 @@ class Polyhedron:
 
     def chebyshev_centre(self) -> tuple[np.ndarray, float]:
         """Centre and radius of the largest inscribed ball (LP)."""
+        from scipy.optimize import linprog
+
         nrm = np.linalg.norm(self.H, axis=1)
         n = self.H.shape[1]
         c = np.zeros(n + 1)
@@ -166,5 +171,12 @@ def lqr_terminal_set(
     d = np.concatenate([np.asarray(r, dtype=float) for r in rhs])
     Acl = A - B @ K
     Phi = scipy.linalg.block_diag(Acl, np.eye(npar)) if npar else Acl
-    poly = max_positively_invariant(Phi, C, d)
-    return TerminalSet(K, P, poly.H[:, :n], poly.H[:, n:], poly.h)
+
+    def compute() -> dict[str, np.ndarray]:
+        poly = max_positively_invariant(Phi, C, d)
+        return {"H": poly.H, "h": poly.h}
+
+    # ~1,500 LPs for a set fixed by (Phi, C, d): computed once per model, then read from disk
+    mpi = cached_arrays("mpi", digest([Phi, C, d], __file__), compute)
+    H = mpi["H"]
+    return TerminalSet(K, P, H[:, :n], H[:, n:], mpi["h"])
