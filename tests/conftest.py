@@ -1,8 +1,16 @@
-"""Shared fixtures: scenario files written to tmp_path, and a helper to run ``hil`` as users do."""
+"""Shared fixtures: scenario files written to tmp_path, and a helper to run ``hil`` as users do.
+
+Every test is marked ``unit`` or ``scenario`` (pyproject's markers): ``scenario`` when it, or a fixture
+it uses, runs a real scenario (the ``hil run`` CLI, the Runner, the fault helpers, the session's shared
+recordings, a controller process); ``unit`` otherwise. ``python -m pytest -m unit`` is the quick check.
+A test can carry either mark itself.
+"""
 
 from __future__ import annotations
 
+import inspect
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -46,3 +54,33 @@ def sigint_default() -> None:
     """``preexec_fn`` for a child stopped with SIGINT: SIGINT back to its default. A suite started in the
     background (nohup, ``&``) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+#: Source text that means "runs a real scenario or a controller process".
+_RUNS_SCENARIO = re.compile(
+    r"""hil\(\s*"run"|run_faults\(|\bRunner\(|\brun\(\s*(sc|scenario|load_scenario)|_hilruns|get_fault_run\(|"""
+    r"""\bget\(tmp_path_factory\)|"controllers\.node"|_run_fault|_start\(tmp_path"""
+)
+
+
+def _source(obj: object) -> str:
+    try:
+        return inspect.getsource(obj)  # type: ignore[arg-type]
+    except (OSError, TypeError):
+        return ""
+
+
+def _runs_scenario(item: pytest.Item) -> bool:
+    func = getattr(item, "function", None)
+    texts = [_source(func)] if func is not None else []
+    info = getattr(item, "_fixtureinfo", None)
+    for defs in info.name2fixturedefs.values() if info is not None else ():
+        texts += [_source(d.func) for d in defs if not d.baseid.startswith("..")]
+    return any(_RUNS_SCENARIO.search(t) for t in texts)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark each test ``unit`` or ``scenario`` (see the module docstring)."""
+    for item in items:
+        if item.get_closest_marker("unit") is None and item.get_closest_marker("scenario") is None:
+            item.add_marker(pytest.mark.scenario if _runs_scenario(item) else pytest.mark.unit)

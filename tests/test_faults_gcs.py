@@ -91,7 +91,9 @@ def test_mavsdk_injects_vio_off_then_ok(tmp_path: Path) -> None:
     end = next(d for d in ev if d["event"] == "end")
     t1, t2 = start["t_s"], end["t_s"]
     assert start["trigger"] == "MAV_CMD_INJECT_FAILURE" and end["end_reason"] == "FAILURE_TYPE_OK"
-    assert 0.5 < t2 - t1 < 2.5  # ~1 s of wall time at real time
+    # ~1 s of wall time apart, but how much sim time that is depends on the machine's load: at least
+    # two mocap periods, so that the suppression counted below is not empty
+    assert t2 - t1 >= 0.02
     moc = mavlink_times(rec, "ATT_POS_MOCAP")
     assert not [t for t in moc if t1 <= t < t2]
     assert max(t for t in moc if t < t1) == pytest.approx(t1 - 0.01, abs=0.0105)

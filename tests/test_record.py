@@ -12,6 +12,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -240,6 +241,16 @@ def test_partial_during_run_renamed_on_close_idempotent(tmp_path: Path) -> None:
         Recorder(tmp_path / "run.bag", T0)
 
 
+def _on_disk(partial: Path, n: int) -> Any:
+    """The summary of ``partial`` once ``n`` messages are on disk: the writer's flush is waited for, not
+    timed, so a loaded machine only makes this slower (the test's timeout bounds it)."""
+    while True:
+        s = summary(partial)
+        if s.message_count >= n:
+            return s
+        time.sleep(0.01)
+
+
 @pytest.mark.timeout(30)
 def test_first_message_flushes_schemas_and_channels(tmp_path: Path) -> None:
     """With a 60 s flush period, the only flush in the test window is the first-message one."""
@@ -251,12 +262,7 @@ def test_first_message_flushes_schemas_and_channels(tmp_path: Path) -> None:
         rec.register_json("/a", "hil.A", {"type": "object"})
         rec.register_proto("/b", PoseInFrame)
         rec.write_json("/a", 0, {"x": 1})
-        deadline = time.monotonic() + 2.0
-        while True:
-            s = summary(rec.partial_path)
-            if s.message_count == 1 or time.monotonic() > deadline:
-                break
-            time.sleep(0.01)
+        s = _on_disk(rec.partial_path, 1)
         assert not s.finished and s.message_count == 1
         assert {t: c.schema_name for t, c in s.channels.items()} == {
             "/a": "hil.A",
@@ -279,8 +285,7 @@ def test_periodic_flush_and_channel_registered_later(tmp_path: Path) -> None:
             rec.write_json("/a", i, {"i": i})
         rec.register_json("/late", "hil.Late", {"type": "object"})
         rec.write_json("/late", 100, {"late": True})
-        time.sleep(0.8)
-        s = summary(rec.partial_path)
+        s = _on_disk(rec.partial_path, 101)  # before close only a periodic flush puts these on disk
         assert s.message_count == 101 and s.channels["/late"].message_count == 1
         assert rec.stats.flushes >= 2
     finally:
@@ -607,8 +612,7 @@ def test_writer_death_fails_writers_fast_and_close_raises(tmp_path: Path) -> Non
     rec.register_json("/a", "hil.A", {"type": "object"})
     for i in range(10):
         rec.write_json("/a", i, {"i": i})
-    time.sleep(0.3)
-    assert summary(rec.partial_path).message_count == 10
+    assert _on_disk(rec.partial_path, 10).message_count == 10
     os.kill(rec._proc.pid, signal.SIGKILL)  # disk full, OOM kill, ...
     rec._proc.wait(10)
     with pytest.raises(RecordingError, match="writer process"):  # noqa: PT012 - loop until the sender notices

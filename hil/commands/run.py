@@ -15,6 +15,7 @@ from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from hil.runner import RunResult, StartInfo
+    from hil.suite import SuiteEntry
 
 __all__ = ["register"]
 
@@ -97,7 +98,19 @@ def _passthrough(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
-    """Validate every scenario file first, then run them; the exit code is the worst verdict's."""
+    """Validate every scenario file first, then run them; the exit code is the worst verdict's.
+
+    Ctrl-C: a run under way ends with its "interrupted" verdict (exit 1) and no further scenario starts;
+    before any run started (imports, validation, building the plant) it is exit 2 with one line."""
+    started: list[bool] = []  # appended to when the first run starts
+    try:
+        return _cmd_run(args, console, started)
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 1 if started else 2
+
+
+def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) -> int:
     paths: list[Path] = []
     for p in args.scenarios:
         path = Path(p)
@@ -113,12 +126,16 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
             mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
             console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
 
+        started.append(True)
         entries = run_parallel(paths, args.jobs, _passthrough(args), done)
     else:
         for path, sc in scenarios:
             res = _run_one(args, console, path, sc)
+            started.append(True)
             _print_result(console, res)
             entries.append(SuiteEntry.from_result(path, res))
+            if res.verdict.reason.startswith("interrupted"):
+                break  # Ctrl-C stops the whole command, not only the run it came in
     wall = time.monotonic() - wall0
     if len(entries) > 1:
         t = Table(title="summary")

@@ -212,9 +212,16 @@ class Recorder:
             # Same process group as the harness (a group kill takes both); a fresh interpreter, not a
             # fork. The pipe's write end is close-on-exec, so no other child of the harness holds it
             # and the writer sees EOF as soon as the harness is gone.
-            self._proc = subprocess.Popen(
-                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0, env=env
-            )
+            # SIGINT blocked while it is spawned: the child inherits the mask through exec, so a Ctrl-C
+            # during its interpreter's start-up (before its own SIG_IGN) no longer prints a fatal error
+            # on the terminal; the harness gets any Ctrl-C of that instant when the mask is restored.
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                self._proc = subprocess.Popen(
+                    argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0, env=env
+                )
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         except OSError as e:
             raise RecordingError(f"{self.partial_path}: cannot start the writer: {e.strerror or e}") from None
         assert self._proc.stdin is not None and self._proc.stdout is not None
