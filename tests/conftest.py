@@ -70,12 +70,24 @@ def _source(obj: object) -> str:
         return ""
 
 
+def _with_helpers(func: object, depth: int = 2) -> str:
+    """``func``'s source and that of the test-module helpers it calls (``_run(...)`` and the like)."""
+    text = _source(func)
+    module = inspect.getmodule(func)  # type: ignore[arg-type]
+    if depth and module is not None:
+        for name in set(re.findall(r"\b([A-Za-z_]\w*)\(", text)):
+            helper = getattr(module, name, None)
+            if inspect.isfunction(helper) and helper is not func and helper.__module__.startswith("tests"):
+                text += _with_helpers(helper, depth - 1)
+    return text
+
+
 def _runs_scenario(item: pytest.Item) -> bool:
     func = getattr(item, "function", None)
-    texts = [_source(func)] if func is not None else []
+    texts = [_with_helpers(func)] if func is not None else []
     info = getattr(item, "_fixtureinfo", None)
     for defs in info.name2fixturedefs.values() if info is not None else ():
-        texts += [_source(d.func) for d in defs if not d.baseid.startswith("..")]
+        texts += [_with_helpers(d.func) for d in defs if not d.baseid.startswith("..")]
     return any(_RUNS_SCENARIO.search(t) for t in texts)
 
 

@@ -23,21 +23,32 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 
             result["verify"] = verify_explicit(args.verify, args.seed)
     else:
-        from hil.runner import run
-        from hil.scenario import load_scenario
+        from hil.bench_run import bench_run, summary_rows
 
-        sc = load_scenario(args.scenario)
-        res = run(
-            sc, Path(args.out), seed=args.seed, controller=args.controller, scenario_path=Path(args.scenario)
+        result = bench_run(
+            Path(args.scenario),
+            Path(args.out),
+            repeats=args.repeat,
+            seed=args.seed,
+            controller=args.controller,
         )
-        result = {
-            "scenario": res.scenario,
-            "passed": res.verdict.passed,
-            "sim_time_s": res.sim_time_s,
-            "wall_time_s": res.wall_time_s,
-            "loop_wall_s": res.loop_wall_s,
-            "realtime_factor": res.realtime_factor,
-        }
+        if not args.json:
+            from rich.table import Table
+
+            t = Table(title=f"{args.scenario}: wall time per control tick by stage (one instrumented run)")
+            for col in ("stage", "ms/tick", "share"):
+                t.add_column(col)
+            for row in summary_rows(result):
+                t.add_row(*row)
+            console.print(t)
+            ref = result["machine_reference"]
+            console.print(
+                f"real-time factor, median of {args.repeat}: loop {result['loop_realtime_factor_median']:.1f}x, "
+                f"whole run {result['command_realtime_factor_median']:.1f}x; reference: python loop "
+                f"{ref['python_loop_s']:.3f} s, MuJoCo 5000 steps {ref['mujoco_5000_steps_s']:.3f} s, "
+                f"load {ref['loadavg_1min']:.1f}"
+            )
+            return 0 if result["passed"] else 1
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:
@@ -55,5 +66,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--repeat", type=int, default=5, help="run: repeats for the median real-time factor")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
