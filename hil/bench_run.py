@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil.startup import process_age_s
+
 __all__ = ["STAGES", "StageTimer", "bench_run", "machine_reference", "process_age_s"]
 
 #: Stage -> (module, class or None for a module function, attribute) of the functions timed for it.
@@ -42,15 +44,6 @@ STAGES: dict[str, list[tuple[str, str | None, str]]] = {
         ("hil.runner", "Runner", "_record_raw"),
     ],
 }  # fmt: skip
-
-
-def process_age_s() -> float:
-    """Seconds since this process started (Linux /proc), so start-up includes the interpreter's imports."""
-    try:
-        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
-        return time.clock_gettime(time.CLOCK_BOOTTIME) - start_ticks / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return float("nan")
 
 
 @dataclass

@@ -61,6 +61,7 @@ from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
+from hil.startup import log_tail, process_age_s
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
 BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
@@ -84,6 +85,10 @@ class RunResult:
     link_stats: dict[str, int] = field(default_factory=dict)
 
     loop_wall_s: float = 0.0
+    #: wall s from the controller's spawn to its first HEARTBEAT; from the harness process's start
+    #: (imports included) to the first control tick. NaN when the run never got there.
+    startup_heartbeat_s: float = math.nan
+    startup_first_tick_s: float = math.nan
 
     @property
     def realtime_factor(self) -> float:
@@ -220,6 +225,8 @@ class Runner:
         self._answered_ms = -1
         self._answer_wall = 0.0
         self.loop_wall_s = 0.0
+        self.startup_heartbeat_s = math.nan
+        self.startup_first_tick_s = math.nan
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
         self.link: MavlinkEndpoint | None = None
@@ -486,19 +493,28 @@ class Runner:
         )
         self.send(protocol.tick(t_us, t0_wall_us))
 
-    def _connect(self, clock: Clock) -> str | None:
-        """Wait for the controller's first HEARTBEAT; an error string when it never comes."""
+    def _connect(self, clock: Clock, log_path: Path) -> str | None:
+        """Wait for the controller's first HEARTBEAT; an error string when it never comes (how long the
+        controller had, and the last lines it printed)."""
         assert self.link is not None
-        limit = time.monotonic() + self.sc.clock.startup_timeout_s
+        spawned = time.monotonic()
+        limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
             err = self._controller_alive()
             if err:
-                return err
+                tail = log_tail(log_path)
+                return f"{err}; its log: {tail}" if tail else err
             for f in self.link.poll(0.05):
                 if f.msg is not None and f.msg.get_type() == "HEARTBEAT":
                     self._record_raw("ctrl->plant", f.data, f.msg)
+                    self.startup_heartbeat_s = time.monotonic() - spawned
                     return None
-        return f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start"
+        tail = log_tail(log_path)
+        return (
+            f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start "
+            f"(clock.startup_timeout_s; it had run {time.monotonic() - spawned:.1f} s); "
+            + (f"its log: {tail}" if tail else "it printed nothing")
+        )
 
     def run(self) -> RunResult:
         """Run the scenario to its end, a run error, or a signal; always finishes the recording."""
@@ -573,7 +589,7 @@ class Runner:
                 record_scene(rec, self.sc, self.mission)  # /scene/*, Foxglove layout (hil.scene)
                 self.plant.reset(np.array(self.sc.start.pos), math.radians(self.sc.start.yaw_deg))
                 self.log("info", f"controller: {shlex.join(argv)} (pid {self.proc.pid})")
-                run_error = self._connect(clock)
+                run_error = self._connect(clock, log_path)
                 if run_error is None:
                     if self.on_start is not None:
                         self.on_start(
@@ -609,12 +625,15 @@ class Runner:
             self.proc.pid if self.proc else -1,
             self.link.stats.as_dict(),
             self.loop_wall_s,
+            self.startup_heartbeat_s,
+            self.startup_first_tick_s,
         )
 
     def _loop(self, clock: Clock, t0_wall_us: int) -> str | None:
         assert self.link is not None
         end_us = int(round(self.sc.duration_s * 1e6))
         clock.start()
+        self.startup_first_tick_s = process_age_s()
         self._answer_wall = time.monotonic()
         loop_start = time.monotonic()
         try:
@@ -721,6 +740,8 @@ class Runner:
                 "checks": json.dumps([r.as_dict() for r in v.checks]),
                 "link_stats": json.dumps(self.link.stats.as_dict() if self.link else {}),
                 "sim_time_s": f"{t / 1e6:.6f}",
+                "startup_heartbeat_s": f"{self.startup_heartbeat_s:.3f}",
+                "startup_first_tick_s": f"{self.startup_first_tick_s:.3f}",
             },
         )
         log_path = rec.path.with_suffix(".controller.log")

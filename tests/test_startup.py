@@ -8,14 +8,13 @@ rejection took. The wall time itself is a benchmark figure (docs/results.md), no
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
 import pytest
 
-from tests.conftest import REPO, SCENARIOS, hil
-
-pytestmark = pytest.mark.unit
+from tests.conftest import REPO, SCENARIOS, hil, write_scenario
 
 #: Packages the scenario model must load without (each costs 0.1-1 s of import on this machine).
 HEAVY = ("numpy", "mujoco", "can", "cantools", "mcap", "google.protobuf", "scipy", "matplotlib", "numba")
@@ -45,6 +44,7 @@ def _heavy(mods: set[str]) -> list[str]:
     return [h for h in HEAVY if h in mods or any(m.startswith(h + ".") for m in mods)]
 
 
+@pytest.mark.unit
 @pytest.mark.timeout(90)
 def test_scenario_model_loads_without_heavy_packages(tmp_path):
     bad = tmp_path / "bad.yaml"
@@ -63,3 +63,37 @@ def test_bad_scenario_rejection_is_one_line_exit_2(tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and str(bad) in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.scenario
+@pytest.mark.timeout(180)
+def test_run_reports_its_start_up(tmp_path):
+    from hil.record.reader import summary
+
+    sc = write_scenario(tmp_path / "hover1.yaml", duration_s=1)
+    r = hil("run", str(sc), "--out", str(tmp_path / "out"), timeout=150)
+    assert r.returncode == 0, r.stdout + r.stderr
+    m = re.search(
+        r"start-up: controller HEARTBEAT ([0-9.]+) s after its start, first tick ([0-9.]+) s", r.stdout
+    )
+    assert m, r.stdout
+    heartbeat, first_tick = float(m.group(1)), float(m.group(2))
+    assert 0 < heartbeat < first_tick  # the harness started before the controller, and waited for it
+    meta = summary(next((tmp_path / "out").glob("*.mcap"))).metadata["verdict"]
+    assert float(meta["startup_heartbeat_s"]) == pytest.approx(heartbeat, abs=0.006)
+    assert float(meta["startup_first_tick_s"]) == pytest.approx(first_tick, abs=0.006)
+
+
+@pytest.mark.scenario
+@pytest.mark.timeout(180)
+def test_start_up_timeout_says_how_long_and_what_the_controller_printed(tmp_path):
+    slow = tmp_path / "slow.py"
+    slow.write_text("import sys, time\nprint('loading my tables', flush=True)\ntime.sleep(60)\n")
+    sc = write_scenario(tmp_path / "h.yaml", duration_s=1, clock={"startup_timeout_s": 2})
+    r = hil("run", str(sc), "--out", str(tmp_path / "out"), "-q", "--controller", f"{sys.executable} {slow}")
+    assert r.returncode == 1, r.stdout + r.stderr
+    text = " ".join(r.stdout.split())  # the table wraps long reasons
+    assert "no HEARTBEAT within 2 s" in text, r.stdout
+    m = re.search(r"it had run ([0-9.]+) s", text)
+    assert m and float(m.group(1)) >= 2.0, r.stdout
+    assert "loading my tables" in text, r.stdout

@@ -36,6 +36,8 @@ def _print_result(console: Console, res: RunResult) -> None:
         f"[{colour}]{'PASS' if res.verdict.passed else 'FAIL'}[/]: {res.verdict.reason}\n"
         f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, real-time factor {res.realtime_factor:.1f}x "
         f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
+        f"start-up: controller HEARTBEAT {res.startup_heartbeat_s:.2f} s after its start, first tick "
+        f"{res.startup_first_tick_s:.2f} s after hil started\n"
         f"recording: {res.recording}"
     )
 
