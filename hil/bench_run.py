@@ -32,16 +32,17 @@ __all__ = ["STAGES", "StageTimer", "bench_run", "machine_reference", "process_ag
 STAGES: dict[str, list[tuple[str, str | None, str]]] = {
     "physics": [("hil.plant", "Plant", "step"), ("hil.plant", "Plant", "truth"), ("hil.plant", "Plant", "set_command")],
     "sensors": [("hil.sensors", "SensorSuite", "due"), ("hil.sensors", "SensorSuite", "sample")],
-    "faults": [("faults.engine", "FaultEngine", n) for n in ("_step", "_frame", "_bytes", "_wait", "_rx")],
-    "encode": [("hil.links.udp", "MavlinkEndpoint", "pack")]
+    "faults": [("faults.engine", "FaultEngine", n) for n in ("step", "frame", "link_bytes", "wait", "rx")],
+    "encode": [("hil.links.mavlink", "MavlinkCodec", "pack")]
     + [("hil.links.protocol", None, n) for n in ("attitude", "imu", "mocap", "tactile", "tick", "heartbeat", "position_target")],
     "transport": [("hil.links.udp", "MavlinkEndpoint", "send_bytes"), ("hil.links.udp", "MavlinkEndpoint", "flush"), ("hil.can_bridge", "CanBridge", "publish")],
-    "controller_wait": [("hil.clock", "Clock", "wait_answer"), ("hil.links.udp", "MavlinkEndpoint", "poll"), ("hil.runner", "Runner", "_handle")],
+    "controller_wait": [("hil.clock", "Clock", "wait_answer"), ("hil.links.udp", "MavlinkEndpoint", "poll"), ("hil.links.mavlink", "MavlinkCodec", "parse"), ("hil.runner", "Runner", "_handle")],
     "record": [
         ("hil.record.writer", "Recorder", "write_json"),
         ("hil.record.writer", "Recorder", "write_proto"),
         ("hil.runner", "Runner", "_record_truth"),
-        ("hil.runner", "Runner", "_record_raw"),
+        ("hil.runner", "Runner", "record_raw"),
+        ("hil.runner", "Runner", "_record_timing"),
     ],
 }  # fmt: skip
 

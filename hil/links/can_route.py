@@ -17,7 +17,7 @@ frames (DBC ``aerial_hil.dbc``):
 | tactile  | TACTILE_FRONT, TACTILE_BACK             |
 
 Every physics step that puts frames on CAN starts with HIL_TIME (the unwrap reference).
-CAN faults (``links.can.faults``) are declared in :mod:`faults.can`.
+CAN faults are faults like any other (``faults:``, target ``can``; :mod:`faults.can`).
 """
 
 from __future__ import annotations
@@ -27,10 +27,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from faults.can import CanFaultCfg
-
-# hil.links.can (python-can, cantools) is imported inside the two functions that need it, so a scenario
-# loads without it.
+# hil.links.can (python-can, cantools: ~1 s) is imported inside the two functions that need it, so a
+# scenario loads without it.
+from hil.links.link import parse_url
 
 CHANNELS = ("attitude", "imu", "mocap", "tactile")
 #: Tactile older than this (sim s) is "contact unknown", which the node treats as no contact.
@@ -57,7 +56,6 @@ class CanBusCfg(_Model):
     interface: Literal["udp_multicast", "virtual", "socketcan"] = "udp_multicast"
     channel: str | None = None
     port: int = Field(default=0, ge=0, le=65535)
-    faults: list[CanFaultCfg] = []
 
     @model_validator(mode="after")
     def _group(self) -> CanBusCfg:
@@ -72,18 +70,26 @@ class CanBusCfg(_Model):
 
     def resolved_channel(self) -> str:
         """The channel with the interface's default filled in."""
-        from hil.links.can import DEFAULT_GROUP
-
         if self.channel is not None:
             return self.channel
+        from hil.links.can import DEFAULT_GROUP
+
         return {"udp_multicast": DEFAULT_GROUP, "virtual": "aerial-hil", "socketcan": "vcan0"}[self.interface]
 
 
 class LinksCfg(_Model):
-    """Per-channel routing and the CAN bus."""
+    """The plant's MAVLink link URL (``hil.links.link``; ``hil run --link`` overrides it), per-channel
+    routing and the CAN bus."""
 
+    mavlink: str = "udp:127.0.0.1:0"
     route: RouteCfg = RouteCfg()
     can: CanBusCfg = CanBusCfg()
+
+    @field_validator("mavlink")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        parse_url(v)
+        return v
 
     def can_channels(self) -> tuple[str, ...]:
         """Sensor channels routed over CAN."""
