@@ -56,18 +56,19 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``hil``. Ctrl-C prints "interrupted": exit 2 while the command's modules are still
     being imported (nothing has started), 1 once it runs (``hil run`` decides for itself)."""
+    from hil.errors import InputError
+
     rest = sys.argv[1:] if argv is None else argv
     try:
+        args = build_parser(rest).parse_args(rest)  # --help exits here, before rich is imported
         from rich.console import Console
-
-        from hil.errors import InputError
-
-        parser = build_parser(rest)
+    except InputError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return EXIT_INPUT
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return EXIT_INPUT
     try:
-        args = parser.parse_args(rest)
         return int(args.func(args, Console(stderr=False)))
     except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")

@@ -17,7 +17,18 @@ import pytest
 from tests.conftest import REPO, SCENARIOS, hil, write_scenario
 
 #: Packages the scenario model must load without (each costs 0.1-1 s of import on this machine).
-HEAVY = ("numpy", "mujoco", "can", "cantools", "mcap", "google.protobuf", "scipy", "matplotlib", "numba")
+HEAVY = (
+    "numpy",
+    "mujoco",
+    "can",
+    "cantools",
+    "mcap",
+    "google.protobuf",
+    "scipy",
+    "matplotlib",
+    "numba",
+    "pymavlink",
+)
 
 _PROBE = """
 import json, sys

@@ -29,7 +29,6 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 # hil.links.can (python-can, cantools: ~1 s) is imported inside the two functions that need it, so a
 # scenario loads without it.
-from hil.links.link import parse_url
 
 CHANNELS = ("attitude", "imu", "mocap", "tactile")
 #: Tactile older than this (sim s) is "contact unknown", which the node treats as no contact.
@@ -88,6 +87,8 @@ class LinksCfg(_Model):
     @field_validator("mavlink")
     @classmethod
     def _url(cls, v: str) -> str:
+        from hil.links.link import parse_url  # pymavlink (~0.1 s): only for a scenario that names a URL
+
         parse_url(v)
         return v
 
