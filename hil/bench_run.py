@@ -170,6 +170,8 @@ def _one(scenario_path: Path, out: Path, seed: int | None, controller: str | Non
         "loop_wall_s": res.loop_wall_s,
         "realtime_factor": res.realtime_factor,
         "command_realtime_factor": res.sim_time_s / res.wall_time_s if res.wall_time_s > 0 else 0.0,
+        "startup_heartbeat_s": res.startup_heartbeat_s,
+        "startup_first_tick_s": res.startup_first_tick_s,
         "ticks": int(round(res.sim_time_s * sc.rates.control_hz)),
         "steps": int(round(res.sim_time_s * sc.rates.physics_hz)),
     }
@@ -203,6 +205,10 @@ def bench_run(
         "loop_realtime_factor_median": statistics.median(r["realtime_factor"] for r in runs),
         "command_realtime_factor_median": statistics.median(r["command_realtime_factor"] for r in runs),
         "harness_import_s": first_age,
+        # the first run's: from this process's start (the `hil` command) to the controller's first
+        # HEARTBEAT and to the first tick (later repeats reuse the imports)
+        "startup_heartbeat_s": runs[0]["startup_heartbeat_s"],
+        "startup_first_tick_s": runs[0]["startup_first_tick_s"],
         "runs": runs,
         "stage_split": {
             "ticks": inst["ticks"],

@@ -49,7 +49,9 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
                 f"real-time factor, median of {args.repeat}: loop {result['loop_realtime_factor_median']:.1f}x, "
                 f"whole run {result['command_realtime_factor_median']:.1f}x; reference: python loop "
                 f"{ref['python_loop_s']:.3f} s, MuJoCo 5000 steps {ref['mujoco_5000_steps_s']:.3f} s, "
-                f"load {ref['loadavg_1min']:.1f}"
+                f"load {ref['loadavg_1min']:.1f}\n"
+                f"start-up (first run): controller HEARTBEAT {result['startup_heartbeat_s']:.2f} s after its "
+                f"start, first tick {result['startup_first_tick_s']:.2f} s after hil started"
             )
             return 0 if result["passed"] else 1
     if args.json:
