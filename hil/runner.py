@@ -102,7 +102,7 @@ class RunResult:
     @property
     def realtime_factor(self) -> float:
         """Sim time over the wall time of the simulated loop (start-up and shut-down excluded)."""
-        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else math.inf
+        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else 0.0  # 0: the loop never ran
 
 
 @dataclass(frozen=True)
@@ -114,6 +114,7 @@ class StartInfo:
     controller_pid: int
     recording: Path
     gcs_port: int | None = None  # the ground-station endpoint (hil.gcs), None when off
+    can: dict[str, Any] | None = None  # the CAN bus (interface, channel, port, route), None when unrouted
 
 
 def controller_command(
@@ -638,6 +639,8 @@ class Runner:
             if err:
                 tail = log_tail(log_path)
                 return f"{err}; its log: {tail}" if tail else err
+            for hook in self.wait_hooks:  # the ground station answers from the moment it is bound
+                hook(self)
             frames = self.link.poll(0.05)
             self._log_refused()
             for f in frames:
@@ -667,6 +670,7 @@ class Runner:
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
         surface = self.world.surface_x()
+        can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
         cfg_path.write_text(
             json.dumps(
                 {
@@ -684,7 +688,7 @@ class Runner:
                     ],
                     "control_period_s": self.ctrl_period_us / 1e6,
                     "lockstep": self.mode == "lockstep",
-                    "can": self.can.open(),  # bus parameters when a channel is routed over CAN
+                    "can": can_bus,
                 }
             )
         )
@@ -728,6 +732,7 @@ class Runner:
                         "plant_port": str(getattr(self.link, "port", "")),
                         "link": self.link.describe(),
                         "signing": "on" if self.key is not None else "off",
+                        "can": json.dumps(can_bus),  # null when no channel is routed over CAN
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
@@ -754,6 +759,7 @@ class Runner:
                                 pid,
                                 path,
                                 self.gcs.port if self.gcs else None,
+                                can_bus,
                             )
                         )
                     run_error = self._loop(clock, t0_wall_ns // 1000)
@@ -928,6 +934,10 @@ class Runner:
                 if self.link.refused_new:
                     self._log_refused()
             plant.step()
+            unstable = plant.new_warning()
+            if unstable:  # MuJoCo reset or overflowed: the rest of the run would measure nothing real
+                self.log("error", unstable)
+                return unstable
             clock.advance()
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
@@ -1077,13 +1087,13 @@ def run(scenario: Scenario, out_dir: Path, **kw: Any) -> RunResult:
 
 
 def check_table(results: list[CheckResult]) -> list[tuple[str, str, str, str]]:
-    """Rows (name, measured, bound, PASS/FAIL) for printing."""
+    """Rows (name, measured, bound, PASS/FAIL/not evaluated) for printing."""
     return [
         (
             r.name,
-            f"{r.measured:.4g} {r.unit}".strip(),
+            f"{r.measured:.4g} {r.unit}".strip() if r.evaluated else "-",
             f"{r.bound:.4g} {r.unit}".strip(),
-            "PASS" if r.passed else "FAIL",
+            "PASS" if r.passed else "FAIL" if r.evaluated else "not evaluated",
         )
         for r in results
     ]

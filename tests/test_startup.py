@@ -61,8 +61,10 @@ def test_scenario_model_loads_without_heavy_packages(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nseed: 1\nduration_s: 1\nmisson: {}\n")
     assert _heavy(_loaded_after(str(bad))) == []
-    # A shipped scenario without CAN links validates without them as well.
-    assert _heavy(_loaded_after(str(SCENARIOS / "dock_wall.yaml"))) == []
+    # A valid scenario's mission is checked against its duration with the plant's geometry (numpy,
+    # MuJoCo), which the run needs next anyway; nothing else heavy is loaded for it.
+    loaded = _heavy(_loaded_after(str(SCENARIOS / "dock_wall.yaml")))
+    assert [m for m in loaded if m not in ("numpy", "mujoco")] == []
 
 
 @pytest.mark.timeout(90)
