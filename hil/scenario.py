@@ -264,7 +264,9 @@ class ClockCfg(_Model):
 
     mode: Literal["lockstep", "realtime"] = "lockstep"
     deadline_s: float = Field(2.0, gt=0, le=3600)
-    startup_timeout_s: float = Field(30.0, gt=0, le=3600)
+    # ~5x the slowest measured start (hybrid-explicit, 18.7 s to its HEARTBEAT at load 18 on 2 cores;
+    # 30 s timed out beside 4 CPU hogs): docs/results.md. A controller that exits is noticed at once.
+    startup_timeout_s: float = Field(90.0, gt=0, le=3600)
     compute_delay_us: int = Field(1000, ge=0, le=1_000_000)
 
 
