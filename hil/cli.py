@@ -65,7 +65,11 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return EXIT_INPUT
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as exc:
+        from hil.startup import interrupted
+
+        if not interrupted(exc):  # a Ctrl-C inside a C extension's import is an ImportError
+            raise
         sys.stderr.write("interrupted\n")
         return EXIT_INPUT
     try:
@@ -73,7 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return EXIT_INPUT
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as exc:
+        from hil.startup import interrupted
+
+        if not interrupted(exc):
+            raise
         sys.stderr.write("interrupted\n")
         return EXIT_FAIL
 

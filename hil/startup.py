@@ -11,7 +11,7 @@ import os
 import time
 from pathlib import Path
 
-__all__ = ["log_tail", "process_age_s"]
+__all__ = ["interrupted", "log_tail", "process_age_s"]
 
 
 def process_age_s() -> float:
@@ -33,3 +33,16 @@ def log_tail(path: Path, lines: int = 5, max_bytes: int = 4096) -> str:
     except OSError:
         return ""
     return " | ".join([ln.strip() for ln in text.splitlines() if ln.strip()][-lines:])
+
+
+def interrupted(exc: BaseException) -> bool:
+    """True for a KeyboardInterrupt, or an exception it caused: a Ctrl-C while a C extension (MuJoCo,
+    numpy) initialises surfaces as ``ImportError: initialization failed`` chained to the interrupt."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False

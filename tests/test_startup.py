@@ -110,3 +110,20 @@ def test_start_up_timeout_says_how_long_and_what_the_controller_printed(tmp_path
     m = re.search(r"it had run ([0-9.]+) s", text)
     assert m and float(m.group(1)) >= 2.0, r.stdout
     assert "loading my tables" in text, r.stdout
+
+
+@pytest.mark.unit
+def test_an_import_broken_by_ctrl_c_counts_as_interrupted():
+    from hil.startup import interrupted
+
+    def init_extension() -> None:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as e:
+            raise ImportError("initialization failed") from e
+
+    with pytest.raises(ImportError) as caught:
+        init_extension()
+    assert interrupted(caught.value)
+    assert interrupted(KeyboardInterrupt())
+    assert not interrupted(ImportError("No module named 'mujoco'"))

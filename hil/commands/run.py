@@ -156,9 +156,13 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     Ctrl-C: a run under way ends with its "interrupted" verdict (exit 1) and no further scenario starts;
     before any run started (imports, validation, building the plant) it is exit 2 with one line."""
     started: list[bool] = []  # appended to when the first run starts
+    from hil.startup import interrupted
+
     try:
         return _cmd_run(args, console, started)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as exc:
+        if not interrupted(exc):
+            raise
         sys.stderr.write("interrupted\n")
         return 1 if started else 2
 
