@@ -141,11 +141,14 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
             f"--gcs-port {args.gcs_port}: {len(scenarios)} runs in parallel cannot share one UDP port "
             "(use --gcs-port 0: each run binds a free one and names it on its /log)"
         )
-    from hil.runner import controller_command
+    from hil.controller_process import controller_command
 
     for path, sc in scenarios:  # the check a run makes, before any run starts or writes a file
+        spec = args.controller or sc.controller
+        if spec == "external":
+            continue
         try:
-            controller_command(args.controller or sc.controller, "udp:127.0.0.1:0", Path("controller.json"))
+            controller_command(spec, "udp:127.0.0.1:0", Path("controller.json"))
         except InputError as exc:
             raise InputError(f"--{exc}" if args.controller else f"{path}: {exc}") from None
 
@@ -230,8 +233,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--clock", choices=("lockstep", "realtime"))
     r.add_argument(
         "--controller",
-        help="built-in name (baseline, hybrid-online, hybrid-explicit), a command line, or external "
-        "(no process: the unit under test is on the link)",
+        help="a registered law (baseline, hybrid-online, hybrid-explicit, or one a package adds), "
+        "module:Class, a command line, or external (no process: the unit under test is on the link)",
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
