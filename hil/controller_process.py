@@ -28,6 +28,7 @@ __all__ = [
     "config_for",
     "controller_command",
     "describe_exit",
+    "is_runtime",
     "is_law_spec",
     "registered_names",
     "stop",
@@ -140,9 +141,18 @@ def write_config(path: Path, cfg: ControllerConfig) -> Path:
     return path
 
 
-def describe_exit(code: int, t_s: float) -> str:
-    """The verdict reason for a controller that exited with ``code`` at sim ``t_s``."""
-    if code == contract.EXIT_LAW_ERROR:
+def is_runtime(argv: list[str]) -> bool:
+    """Whether ``argv`` runs the shipped runtime (``controllers.node``), whose exit codes the contract defines."""
+    return argv[1:3] == ["-m", "controllers.node"]
+
+
+def describe_exit(code: int, t_s: float, runtime: bool = True) -> str:
+    """The verdict reason for a controller that exited with ``code`` at sim ``t_s``.
+
+    ``runtime``: the controller is the shipped runtime, so ``EXIT_LAW_ERROR`` means its law raised; any other
+    program's exit codes are its own.
+    """
+    if runtime and code == contract.EXIT_LAW_ERROR:
         return f"controller error: the control law raised at t={t_s:.3f} s (traceback in the controller log)"
     how = f"signal {-code}" if code < 0 else f"code {code}"
     return f"controller exited ({how}) at t={t_s:.3f} s"

@@ -237,6 +237,7 @@ class Runner:
         self.loop_wall_s = 0.0
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
+        self._runtime = False  # the controller is the shipped runtime (its exit codes are the contract's)
         self.link: MavlinkEndpoint | SerialLink | None = None
         self.rec: Recorder | None = None
         # Hooks for the fault layer: each may return a changed frame or None (suppressed).
@@ -528,7 +529,7 @@ class Runner:
         code = self.proc.poll()
         if code is None:
             return None
-        return controller_process.describe_exit(code, self.plant.t_us / 1e6)
+        return controller_process.describe_exit(code, self.plant.t_us / 1e6, self._runtime)
 
     def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
@@ -664,7 +665,8 @@ class Runner:
                 self.controller_spec, url, cfg_path, self.controller_model
             )
         )
-        if self.key_file is not None and argv[1:3] == ["-m", "controllers.node"]:
+        self._runtime = controller_process.is_runtime(argv)
+        if self.key_file is not None and self._runtime:
             argv += ["--signing-key", str(self.key_file)]
         cfg = controller_process.config_for(
             self.sc,

@@ -49,7 +49,7 @@ def test_bad_input_is_one_clear_line(data: object, expected: str) -> None:
         ("name: x\nduration_s: 1\nmission: {hover: {}\n", "not valid YAML"),
         (
             "name: x\nduration_s: 1\nmission: {hover: {}}\ncontroller: no-such-controller-binary\n",
-            "controller: command 'no-such-controller-binary' not found",
+            "controller: 'no-such-controller-binary' is not a registered law nor a program",
         ),
     ],
 )
