@@ -46,10 +46,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="a registered law (python -m controllers.registry --list) or module:Class",
     )
     p.add_argument(
-        "--mavlink", required=True, help="the harness's link: udp:127.0.0.1:PORT or serial:DEVICE:BAUD"
+        "--mavlink",
+        default=os.environ.get(contract.URL_ENV),
+        help=f"the harness's link: udp:127.0.0.1:PORT or serial:DEVICE:BAUD (default ${contract.URL_ENV})",
     )
     p.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
-    p.add_argument("--config", help="the run's controller config (JSON, hil.links.contract.ControllerConfig)")
+    p.add_argument(
+        "--config",
+        default=os.environ.get(contract.CONFIG_ENV),
+        help=f"the run's controller config, JSON (hil.links.contract.ControllerConfig; default ${contract.CONFIG_ENV})",
+    )
     p.add_argument("--model", help="VehicleModel overrides (YAML), e.g. identified attitude parameters")
     p.add_argument(
         "--tactile-timeout-s",
@@ -102,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         from controllers.hybrid.tables import build_main
 
         return build_main(rest[1:])
-    args = build_parser().parse_args(rest)
+    parser = build_parser()
+    args = parser.parse_args(rest)
+    if not args.mavlink:
+        parser.error(f"--mavlink is required (or ${contract.URL_ENV})")
     exit_with_parent()
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from hil.errors import InputError
+from hil.px4.autopilot import check_profile
 from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
@@ -82,6 +83,7 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             seed=args.seed,
             clock_mode=args.clock,
             controller=args.controller,
+            profile=args.profile,
             scenario_path=path,
             on_progress=progress,
             gcs_port=args.gcs_port,
@@ -115,6 +117,7 @@ def _passthrough(args: argparse.Namespace) -> list[str]:
         ("--seed", args.seed),
         ("--clock", args.clock),
         ("--controller", args.controller),
+        ("--profile", args.profile),
         ("--gcs-port", args.gcs_port),
         ("--gcs-wait", args.gcs_wait),
         ("--link", args.link),
@@ -176,6 +179,10 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
     scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    for path, sc in scenarios:
+        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
+        if why is not None:
+            raise InputError(f"{path}: {why}")
     _check_flags(args, scenarios)
     from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
@@ -235,6 +242,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--controller",
         help="a registered law (baseline, hybrid-online, hybrid-explicit, or one a package adds), "
         "module:Class, a command line, or external (no process: the unit under test is on the link)",
+    )
+    r.add_argument(
+        "--profile", help="link profile: native (default, lockstep protocol) or px4-offboard (hil.px4)"
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
