@@ -18,7 +18,7 @@ from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
-__all__ = ["PAGES", "can_md", "checks_md", "faults_md", "render", "scenarios_md", "write_all"]
+__all__ = ["PAGES", "can_md", "checks_md", "faults_md", "recording_md", "render", "scenarios_md", "write_all"]
 
 #: key suffix -> unit (longest match first); the repository's naming rule for physical quantities
 UNITS = (
@@ -276,6 +276,53 @@ def can_md() -> str:
     return "\n".join(parts)
 
 
+_RECORDING_INTRO = """\
+One file per run in `--out` (default `runs/`), written as `NAME.mcap.partial` and renamed on finish. The
+simulated loop serialises each message (orjson / protobuf) and a sender thread ships batches over a pipe to a
+writer process (`hil/record/writer_process.py`: zstd chunks, flushed right after the first message and then
+once a second of wall time). DESIGN.md §6 says "writer thread": a thread holding the GIL slowed the loop, hence
+the process. SIGINT/SIGTERM finish the file; a SIGKILL of `hil run` leaves the writer to finish it; a SIGKILL of
+both leaves a `.partial` that `hil recover` rebuilds. `hil review` reads finished and unfinished files alike
+(`hil.record.reader`, also `hil.load_recording`).
+
+Time: MCAP `log_time` = `publish_time` = t0_wall + sim time (ns); t0_wall is in the `run` metadata. Payload
+timestamps (foxglove `timestamp` fields) are sim time since the run's start.
+
+Metadata: `run` (scenario, seed, clock, controller command and pid, link, signing, CAN bus, t0, versions) and
+`verdict` (passed, reason, checks, link counters, sim time, start-up times). Attachments: the scenario file, the
+MJCF, the Foxglove layout (`foxglove-layout.json`: Layouts > Import in Foxglove), the controller's log.
+"""
+
+
+def recording_md() -> str:
+    """docs/recording.md: every topic the harness writes, its schema name and its fields."""
+    from hil.record import topics
+
+    rows = ["| topic | schema | fields |", "| --- | --- | --- |"]
+    for topic, (name, schema) in {**topics.JSON_TOPICS, **topics.LINK_TOPICS}.items():
+        props = ", ".join(f"`{k}`" for k in schema.get("properties", {}))
+        title = schema.get("title", "")
+        rows.append(f"| `{topic}` | `{name}` (JSON) | {title}{': ' if title and props else ''}{props} |")
+    protos = (
+        (topics.TRUTH_POSE, "foxglove.PoseInFrame", "the vehicle's true pose in `world`"),
+        (topics.TF, "foxglove.FrameTransforms", "`world` -> `base_link`"),
+        (topics.LOG, "foxglove.Log", "the run's log lines (harness, faults, link)"),
+        ("/scene/static", "foxglove.SceneUpdate", "the wall, obstacles and the vehicle, at t = 0"),
+        ("/scene/reference_path", "foxglove.SceneUpdate", "the mission's reference path, at t = 0"),
+    )
+    for topic, name, what in protos:
+        rows.append(f"| `{topic}` | `{name}` (protobuf) | {what} |")
+    rows.append(
+        f"| `{topics.mavlink_topic('<MSG>')}` | `{topics.mavlink_schema('HEARTBEAT')[0].replace('HEARTBEAT', '<MSG>')}` "
+        "(JSON) | every MAVLink message decoded, its fields and `direction` |"
+    )
+    rows.append(
+        f"| `{topics.can_topic('<MSG>')}` | `{topics.can_schema('HIL_TIME')[0].replace('HIL_TIME', '<MSG>')}` "
+        "(JSON) | every CAN frame decoded with the DBC, its signals and `direction` |"
+    )
+    return f"# The recording (MCAP)\n\n{GENERATED}\n{_RECORDING_INTRO}\n## Topics\n\n" + "\n".join(rows)
+
+
 def _db_comment(dbc: Path) -> str:
     for line in dbc.read_text().splitlines():
         if line.startswith('CM_ "'):
@@ -283,7 +330,13 @@ def _db_comment(dbc: Path) -> str:
     return ""
 
 
-PAGES = {"scenarios.md": scenarios_md, "checks.md": checks_md, "faults.md": faults_md, "can.md": can_md}
+PAGES = {
+    "scenarios.md": scenarios_md,
+    "checks.md": checks_md,
+    "faults.md": faults_md,
+    "can.md": can_md,
+    "recording.md": recording_md,
+}
 
 
 def render(name: str) -> str:
