@@ -89,13 +89,13 @@ def test_mavsdk_telemetry_streams_receive_attitude_quaternion_position_imu(tmp_p
                     break
             time.sleep(0.1)
         with lock:
-            q, pv, imu = got["quaternion"][-1], got["pos_vel"][-1], got["imu"][-1]
             counts = {k: len(v) for k, v in got.items()}
+            assert all(n >= 3 for n in counts.values()), counts  # every MAVSDK stream received
+            q, pv, imu = got["quaternion"][-1], got["pos_vel"][-1], got["imu"][-1]
         tel.destroy()
     finally:
         drone.destroy()
         cfg.destroy()
-    assert all(n >= 3 for n in counts.values()), counts
     assert math.hypot(q.w, q.x, q.y, q.z) == pytest.approx(1.0, abs=1e-4) and abs(q.w) > 0.99  # ~level
     # hover at world (0.5, 0, 1.0): NED north 0.5, down -1.0
     assert pv.position.north_m == pytest.approx(0.5, abs=0.1) and pv.position.down_m == pytest.approx(
