@@ -121,7 +121,7 @@ class MutantStats:
     refused: int = 0  # ScenarioError: exit 2 with one line
     loaded: int = 0
     tracebacks: int = 0
-    hangs: int = 0  # a load that took longer than the bound
+    hangs: int = 0  # a load that took more CPU time than the bound
     multi_line_errors: int = 0
     runs: int = 0
     run_passed: int = 0
@@ -155,7 +155,8 @@ def bench_mutants(
     ``run_s`` of sim time, recordings in ``out``. Figures per scenario and in total (JSON-ready)."""
     per: dict[str, MutantStats] = {}
     runnable: list[Scenario] = []
-    old = signal.signal(signal.SIGALRM, _alarm)
+    # CPU time (ITIMER_PROF), not wall time: on a loaded machine a starved process is not a hang
+    old = signal.signal(signal.SIGPROF, _alarm)
     try:
         for k, p in enumerate(paths):
             base = yaml.safe_load(Path(p).read_text())
@@ -163,7 +164,7 @@ def bench_mutants(
             t0 = time.monotonic()
             for data in mutants(base, n, seed * 1000 + k):
                 st.mutants += 1
-                signal.setitimer(signal.ITIMER_REAL, load_timeout_s)
+                signal.setitimer(signal.ITIMER_PROF, load_timeout_s)
                 try:
                     sc = parse_scenario(data, str(p))
                 except ScenarioError as exc:
@@ -180,13 +181,13 @@ def bench_mutants(
                     _example(st, f"{type(exc).__name__}: {exc}: {_brief(data)}")
                     continue
                 finally:
-                    signal.setitimer(signal.ITIMER_REAL, 0)
+                    signal.setitimer(signal.ITIMER_PROF, 0)
                 st.loaded += 1
                 if len(runnable) < run:
                     runnable.append(sc)
             st.load_wall_s = time.monotonic() - t0
     finally:
-        signal.signal(signal.SIGALRM, old)
+        signal.signal(signal.SIGPROF, old)
     total = MutantStats()
     if runnable:
         _run_mutants(runnable, run_s, out or Path("runs/mutants"), total)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import functools
 import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -177,6 +178,16 @@ class ScanMission(_Model):
         return self
 
 
+@functools.cache
+def _glyph_set(font: str) -> frozenset[str]:
+    """The characters Hershey font ``font`` can draw (decompressing a font costs milliseconds)."""
+    from HersheyFonts import HersheyFonts
+
+    f = HersheyFonts()
+    f.load_default_font(font)
+    return frozenset(f.all_glyphs)
+
+
 class WriteMission(_Model):
     """Dock, then write ``text`` on the surface with the pen in a Hershey stroke font: letters
     ``height_m`` tall, starting at ``origin`` (world y, z of the first letter's baseline left end; text
@@ -194,15 +205,12 @@ class WriteMission(_Model):
 
     @model_validator(mode="after")
     def _glyphs(self) -> WriteMission:
-        from HersheyFonts import HersheyFonts
-
-        f = HersheyFonts()
-        f.load_default_font(self.font)
-        missing = [ch for ch in dict.fromkeys(self.text) if ch not in f.all_glyphs]
+        glyphs = _glyph_set(self.font)
+        missing = [ch for ch in dict.fromkeys(self.text) if ch not in glyphs]
         if missing:
             raise ValueError(
                 f"text: {''.join(missing)!r} not in the glyph set of font {self.font!r} "
-                f"(it has {len(f.all_glyphs)} glyphs, e.g. printable ASCII)"
+                f"(it has {len(glyphs)} glyphs, e.g. printable ASCII)"
             )
         if not self.text.strip():
             raise ValueError("text: only spaces, nothing to write")
