@@ -15,10 +15,7 @@ __all__ = ["register"]
 def cmd_recover(args: argparse.Namespace, console: Console) -> int:
     """Recover ``args.src`` into ``args.dst``; a file that cannot be read is a RecordingError (exit 2)."""
     rep = recover(Path(args.src), Path(args.dst))
-    console.print(
-        f"recovered {rep.messages} messages on {rep.channels} channels into {args.dst}"
-        + (" (input was truncated)" if rep.truncated else "")
-    )
+    console.print(rep.line(args.src, args.dst), highlight=False, soft_wrap=True)
     return 0
 
 

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from hil.errors import InputError
+from hil.px4.autopilot import check_profile
 from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
@@ -79,6 +80,7 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             seed=args.seed,
             clock_mode=args.clock,
             controller=args.controller,
+            profile=args.profile,
             scenario_path=path,
             on_progress=progress,
             gcs_port=args.gcs_port,
@@ -112,6 +114,7 @@ def _passthrough(args: argparse.Namespace) -> list[str]:
         ("--seed", args.seed),
         ("--clock", args.clock),
         ("--controller", args.controller),
+        ("--profile", args.profile),
         ("--gcs-port", args.gcs_port),
         ("--gcs-wait", args.gcs_wait),
         ("--link", args.link),
@@ -138,11 +141,14 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
             f"--gcs-port {args.gcs_port}: {len(scenarios)} runs in parallel cannot share one UDP port "
             "(use --gcs-port 0: each run binds a free one and names it on its /log)"
         )
-    from hil.runner import controller_command
+    from hil.controller_process import controller_command
 
     for path, sc in scenarios:  # the check a run makes, before any run starts or writes a file
+        spec = args.controller or sc.controller
+        if spec == "external":
+            continue
         try:
-            controller_command(args.controller or sc.controller, "udp:127.0.0.1:0", Path("controller.json"))
+            controller_command(spec, "udp:127.0.0.1:0", Path("controller.json"))
         except InputError as exc:
             raise InputError(f"--{exc}" if args.controller else f"{path}: {exc}") from None
 
@@ -154,6 +160,10 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
     scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    for path, sc in scenarios:
+        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
+        if why is not None:
+            raise InputError(f"{path}: {why}")
     _check_flags(args, scenarios)
     from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
@@ -207,8 +217,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--clock", choices=("lockstep", "realtime"))
     r.add_argument(
         "--controller",
-        help="built-in name (baseline, hybrid-online, hybrid-explicit), a command line, or external "
-        "(no process: the unit under test is on the link)",
+        help="a registered law (baseline, hybrid-online, hybrid-explicit, or one a package adds), "
+        "module:Class, a command line, or external (no process: the unit under test is on the link)",
+    )
+    r.add_argument(
+        "--profile", help="link profile: native (default, lockstep protocol) or px4-offboard (hil.px4)"
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(

@@ -73,9 +73,11 @@ class CanBusCfg(_Model):
 
 class LinksCfg(_Model):
     """The plant's MAVLink link URL (``hil.links.link``; ``hil run --link`` overrides it), per-channel
-    routing and the CAN bus."""
+    routing, the CAN bus, and the link profile: ``native`` (the harness's lockstep protocol) or
+    ``px4-offboard`` (the plant side behaves as PX4 for an offboard application; hil.px4)."""
 
     mavlink: str = "udp:127.0.0.1:0"
+    profile: Literal["native", "px4-offboard"] = "native"
     route: RouteCfg = RouteCfg()
     can: CanBusCfg = CanBusCfg()
 
