@@ -157,5 +157,5 @@ def test_seed_minus_one_in_yaml_exits_2(tmp_path: Path) -> None:
 def test_missing_controller_leaves_no_file_in_out(tmp_path: Path) -> None:
     out = tmp_path / "out"
     r = hil("run", str(SCENARIOS / "hover.yaml"), "--controller", "does-not-exist", "--out", str(out))
-    _one_line_exit_2(r, "--controller: command 'does-not-exist' not found")
+    _one_line_exit_2(r, "--controller: 'does-not-exist' is not a registered law nor a program")
     assert not out.exists() or not list(out.iterdir())
