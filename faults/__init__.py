@@ -1,10 +1,9 @@
-"""Fault injection: the scenario vocabulary, the fault types per target, the engine and its checks."""
+"""Fault injection: the scenario vocabulary, the fault types per target and the engine."""
 
 __all__ = [
     "actuator",
     "base",
     "can",
-    "checks",
     "engine",
     "link",
     "process",

@@ -1,3 +1,15 @@
 """The wire side of the harness, the only part of ``hil`` a controller imports: frames, messages, links."""
 
-__all__ = ["can", "can_route", "frames", "protocol", "udp"]
+__all__ = [
+    "can",
+    "can_route",
+    "channels",
+    "frames",
+    "link",
+    "mavlink",
+    "model",
+    "peer",
+    "protocol",
+    "serial",
+    "udp",
+]
