@@ -21,6 +21,7 @@ from mcap.stream_reader import StreamReader
 
 from hil import cli, plots
 from hil.record import read_json, recover, summary
+from tests._faultruns import run_faults
 from tests._hilruns import Recordings, get, get_fault_run, hil
 
 TS_DIR = Path(__file__).parent / "ts"
@@ -373,17 +374,25 @@ def test_review_fault_timeline_and_blackout_figure(
     assert "fault timeline" in text and w["fault"] in text
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 def test_review_fault_timeline_shows_end_counters_whole(
-    tmp_path_factory: pytest.TempPathFactory, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """#18 item 4: a fault window shows the fault's counters at its end (not the start event's zeros),
     every field whole (no cut at 160 characters, in --json and in the table), and the
     fault_took_effect row says how many faults took effect instead of "0 faults"."""
-    path, _ = get_fault_run(tmp_path_factory)
+    fault = {
+        "name": "blackout",
+        "target": "mocap",
+        "type": "off",
+        "trigger": {"kind": "time", "t_s": 0.5},
+        "end": {"kind": "duration", "s": 0.6},
+    }
+    code, out, path = run_faults(tmp_path, [fault], duration_s=1.5, checks=[])
+    assert code == 0, out
     _, data = review_json(capsys, path)
     ends = {d["fault"]: d for _, d in read_json(path, "/fault/state") if d["event"] == "end"}
-    [w] = [w for w in data["faults"]["windows"] if w["fault"] in ends and "mocap" in w["detail"]]
+    [w] = data["faults"]["windows"]
     end = ends[w["fault"]]
     suppressed = end["counters"]["frames_suppressed"]
     assert end["took_effect"] is True and suppressed > 0
@@ -396,6 +405,39 @@ def test_review_fault_timeline_shows_end_counters_whole(
     [row] = [c for c in data["checks"] if c["name"] == "fault_took_effect"]
     assert row["passed"] and row["detail"].startswith("1 of 1 took effect"), row
     assert row["unit"] == "faults without effect"
+
+
+@pytest.mark.timeout(120)
+def test_review_fault_detail_is_not_cut(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """#18 item 4: a long fault state (many counters) is shown whole in --json and in the table; it was
+    cut at 160 characters, mid-word."""
+    from hil.record import Recorder, topics
+
+    counters = {f"counter_number_{i}": float(i + 1) for i in range(12)}
+    path = tmp_path / "faults.mcap"
+    with Recorder(path, 1_700_000_000_000_000_000) as rec:
+        rec.register_json(topics.FAULT_STATE, *topics.JSON_TOPICS[topics.FAULT_STATE])
+        for t_us, event in ((100_000, "start"), (900_000, "end")):
+            rec.write_json(
+                topics.FAULT_STATE,
+                t_us,
+                {
+                    "event": event,
+                    "t_s": t_us / 1e6,
+                    "fault": "f",
+                    "target": "mocap",
+                    "type": "off",
+                    "counters": counters if event == "end" else {},
+                    "took_effect": event == "end",
+                },
+            )
+    _, data = review_json(capsys, path)
+    [w] = data["faults"]["windows"]
+    whole = ", ".join(f"{k}={v:g}" for k, v in counters.items())
+    assert len(w["detail"]) > 160 and whole in w["detail"] and w["detail"].endswith("took_effect=True")
+    assert [e["detail"] for e in data["faults"]["events"]][-1] == w["detail"]
+    text = hil("review", str(path)).stdout
+    assert "counter_number_11=12" in text and "took_effect=True" in text
 
 
 @pytest.mark.timeout(120)
