@@ -3,7 +3,9 @@
 __all__ = [
     "can",
     "can_route",
+    "cbuild",
     "channels",
+    "contract",
     "frames",
     "link",
     "mavlink",
