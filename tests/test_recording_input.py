@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.reader import make_reader
 
 from hil import cli
 from hil.record import RecordingError, load, recover, summary
@@ -115,8 +116,16 @@ def test_short_mcap_prefix_is_one_line_from_the_command_line(small: bytes, tmp_p
 @pytest.mark.timeout(300)
 def test_recover_and_review_say_a_truncated_run_never_finished(small: bytes, tmp_path: Path) -> None:
     """#18 item 9: a file rebuilt from a cut recording is finished and indexed, but its run is not."""
+    whole = tmp_path / "whole.mcap"
+    whole.write_bytes(small)
+    with open(whole, "rb") as f:
+        summ = make_reader(f).get_summary()
+    assert summ is not None
+    # cut where the verdict metadata record starts: the run's end is not in the file (the metadata is
+    # written at once, ahead of the chunk with the last messages, so a cut by size may keep it)
+    verdict_at = next(m.offset for m in summ.metadata_indexes if m.name == "verdict")
     cut = tmp_path / "killed.mcap.partial"
-    cut.write_bytes(small[: len(small) // 2])
+    cut.write_bytes(small[:verdict_at])
     fixed = tmp_path / "fixed.mcap"
     rc, text = _main(["recover", str(cut), str(fixed)])
     assert rc == 0 and "truncated" in text and "never finished" in text, text
@@ -126,8 +135,6 @@ def test_recover_and_review_say_a_truncated_run_never_finished(small: bytes, tmp
     assert not status.startswith("finished and indexed"), status
     assert "recovered" in status and "never finished" in status, status
     # a finished recording rewritten by recover still says it finished
-    whole = tmp_path / "whole.mcap"
-    whole.write_bytes(small)
     again = tmp_path / "again.mcap"
     rc, text = _main(["recover", str(whole), str(again)])
     assert rc == 0 and "already finished" in text, text
