@@ -18,13 +18,12 @@ import os
 import signal
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controllers.base import ControlInput, Controller, Reference
-from controllers.can_input import CanInput
 from controllers.estimator import Estimator
 from controllers.model import VehicleModel
 from hil.links import contract, protocol
@@ -32,6 +31,9 @@ from hil.links.contract import ControllerConfig
 from hil.links.link import Link, load_key, signing_timestamp
 from hil.links.link import parse_url as parse_link_url
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
+
+if TYPE_CHECKING:  # python-can and cantools (~1 s of import) only for a run whose config has a CAN bus
+    from controllers.can_input import CanInput
 
 __all__ = ["LawError", "Runtime", "make_law", "open_link", "parse_url", "serve"]
 
@@ -302,7 +304,11 @@ def serve(
     sx = None if config.surface is None else config.surface.x_ned
     est = Estimator(model, sx, config.contact_offset_m)
     est.tactile_timeout_s = tactile_timeout_s
-    can_in = CanInput.from_config(config.can.model_dump(), est) if config.can is not None else None
+    can_in = None
+    if config.can is not None:
+        from controllers.can_input import CanInput
+
+        can_in = CanInput.from_config(config.can.model_dump(), est)
     rt = Runtime(law, est, link, config, can_in)
     stop = {"flag": False}
 

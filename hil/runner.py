@@ -58,11 +58,13 @@ from hil.plant import (
     World,
     model_xml,
 )
+from hil.px4 import PROFILE_NAME, Px4Autopilot, check_profile
 from hil.record import topics
 from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
+from hil.startup import log_tail, process_age_s
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
 EXTERNAL = "external"  # --controller external: no process is started, the unit is on the link
@@ -91,6 +93,10 @@ class RunResult:
     link_stats: dict[str, int] = field(default_factory=dict)
 
     loop_wall_s: float = 0.0
+    #: wall s from the controller's spawn to its first HEARTBEAT; from the harness process's start
+    #: (imports included) to the first control tick. NaN when the run never got there.
+    startup_heartbeat_s: float = math.nan
+    startup_first_tick_s: float = math.nan
 
     @property
     def realtime_factor(self) -> float:
@@ -189,6 +195,7 @@ class Runner:
         link: str | None = None,
         signing_key: str | Path | None = None,
         peer: str | None = None,
+        profile: str | None = None,
     ) -> None:
         self.sc = scenario
         self.seed = scenario.seed if seed is None else seed
@@ -233,8 +240,11 @@ class Runner:
         )
         self._answer_wall = 0.0
         self.loop_wall_s = 0.0
+        self.startup_heartbeat_s = math.nan
+        self.startup_first_tick_s = math.nan
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
+        self._runtime = False  # the controller is the shipped runtime (its exit codes are the contract's)
         self.link: MavlinkEndpoint | SerialLink | None = None
         self.rec: Recorder | None = None
         # Hooks for the fault layer: each may return a changed frame or None (suppressed).
@@ -285,6 +295,32 @@ class Runner:
         self._tick_sent_wall: dict[int, float] = {}
         self._latency_s: float | None = None
         self._unwanted_at_tick = 0
+        self.px4 = self._px4_profile(profile or scenario.links.profile)
+
+    def _px4_profile(self, profile: str) -> Px4Autopilot | None:
+        """The emulated PX4 of the px4-offboard profile (hil.px4), None for native; ScenarioError if unusable."""
+        why = check_profile(profile, self.mode)
+        if why is not None:
+            raise ScenarioError(why)
+        if profile != PROFILE_NAME:
+            return None
+        spec = self.controller_spec
+        if isinstance(spec, str) and (
+            spec in controller_process.registered_names() or controller_process.is_law_spec(spec)
+        ):
+            raise ScenarioError(
+                f"controller: {self.controller_spec} speaks the native protocol, not PX4's; links.profile "
+                f"{PROFILE_NAME} needs an offboard application (a command line using {{mavlink_url}})"
+            )
+        start = world_to_ned(np.array(self.sc.start.pos))
+        v = self.plant.vehicle
+        return Px4Autopilot(
+            start,
+            -math.radians(self.sc.start.yaw_deg),
+            1.0 / self.sc.rates.mocap_hz,
+            self.sc.noise.mocap_pos_m,
+            v.mass_kg * 9.81 / protocol.THRUST_FULL_SCALE_N,
+        )
 
     def tick_bytes(self) -> int:
         """Bytes the plant may write in one control tick on its MAVLink link: each frame at its full length
@@ -425,6 +461,9 @@ class Runner:
             frame = got
         if self.can.publish(frame):
             return
+        if self.px4 is not None:
+            self.px4.sensor(frame.channel, frame.t_us, frame.data)
+            return
         t = frame.t_us
         d = frame.data
         if frame.channel == "attitude":
@@ -448,6 +487,10 @@ class Runner:
                 rx(self, f)
             if f.msg is None:
                 self.log("warning", f"bad frame from controller ({f.error}, {len(f.data)} bytes)")
+                continue
+            if self.px4 is not None:
+                for answer in self.px4.receive(f.msg):
+                    self.send(answer)
                 continue
             kind = f.msg.get_type()
             if kind == "SET_ATTITUDE_TARGET":
@@ -493,7 +536,7 @@ class Runner:
         code = self.proc.poll()
         if code is None:
             return None
-        return controller_process.describe_exit(code, self.plant.t_us / 1e6)
+        return controller_process.describe_exit(code, self.plant.t_us / 1e6, self._runtime)
 
     def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
@@ -587,14 +630,17 @@ class Runner:
             self._tick_sent_wall.clear()  # ticks never answered (real time)
         self._tick_sent_wall[t_us // 1000] = time.monotonic()
 
-    def _connect(self, clock: Clock) -> str | None:
-        """Wait for the controller's first HEARTBEAT; an error string when it never comes."""
+    def _connect(self, clock: Clock, log_path: Path) -> str | None:
+        """Wait for the controller's first HEARTBEAT; an error string when it never comes (how long the
+        controller had, and the last lines it printed)."""
         assert self.link is not None
-        limit = time.monotonic() + self.sc.clock.startup_timeout_s
+        spawned = time.monotonic()
+        limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
             err = self._controller_alive()
             if err:
-                return err
+                tail = log_tail(log_path)
+                return f"{err}; its log: {tail}" if tail else err
             for hook in self.wait_hooks:  # the ground station answers from the moment it is bound
                 hook(self)
             frames = self.link.poll(0.05)
@@ -602,6 +648,7 @@ class Runner:
             for f in frames:
                 if f.msg is not None and f.msg.get_type() == "HEARTBEAT":
                     self.record_raw("ctrl->plant", f.data, f.msg)
+                    self.startup_heartbeat_s = time.monotonic() - spawned
                     if self.external:
                         self.log("info", f"unit under test: HEARTBEAT from {self.link.peer()}")
                     return None
@@ -610,7 +657,12 @@ class Runner:
                 f"unit unresponsive: no HEARTBEAT on {self.link.describe()} within "
                 f"{self.sc.clock.startup_timeout_s:g} s of start"
             )
-        return f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start"
+        tail = log_tail(log_path)
+        return (
+            f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start "
+            f"(clock.startup_timeout_s; it had run {time.monotonic() - spawned:.1f} s); "
+            + (f"its log: {tail}" if tail else "it printed nothing")
+        )
 
     def run(self) -> RunResult:
         """Run the scenario to its end, a run error, or a signal; always finishes the recording."""
@@ -629,7 +681,8 @@ class Runner:
                 self.controller_spec, url, cfg_path, self.controller_model
             )
         )
-        if self.key_file is not None and argv[1:3] == ["-m", "controllers.node"]:
+        self._runtime = controller_process.is_runtime(argv)
+        if self.key_file is not None and self._runtime:
             argv += ["--signing-key", str(self.key_file)]
         cfg = controller_process.config_for(
             self.sc,
@@ -675,6 +728,7 @@ class Runner:
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
+                        "profile": "native" if self.px4 is None else PROFILE_NAME,
                     },
                 )
                 if self.scenario_path is not None:
@@ -688,7 +742,7 @@ class Runner:
                     self.log("info", f"external unit under test on {self.link.describe()}")
                 else:
                     self.log("info", f"controller: {shlex.join(argv)} (pid {pid}) on {self.link.describe()}")
-                run_error = self._connect(clock)
+                run_error = self._connect(clock, log_path)
                 if run_error is None:
                     if self.on_start is not None:
                         self.on_start(
@@ -711,7 +765,8 @@ class Runner:
             for hook in self.end_hooks:
                 hook(self)
             self._record_histograms()
-        self.trace.deadline_misses = clock.stats.misses
+        # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
+        self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
         if self.external:
@@ -732,6 +787,8 @@ class Runner:
             self.proc.pid if self.proc else -1,
             self.link.stats.as_dict(),
             self.loop_wall_s,
+            self.startup_heartbeat_s,
+            self.startup_first_tick_s,
         )
 
     def _open_link(self) -> tuple[MavlinkEndpoint | SerialLink, str]:
@@ -759,6 +816,8 @@ class Runner:
             url = str(u)
         if self.key is not None:
             link.set_key(self.key, signing_timestamp())
+        if self.px4 is not None:
+            url = self.px4.url(url)
         return link, url
 
     def _accept(self, addr: tuple[str, int]) -> bool:
@@ -789,6 +848,7 @@ class Runner:
         assert self.link is not None
         end_us = int(round(self.sc.duration_s * 1e6))
         clock.start()
+        self.startup_first_tick_s = process_age_s()
         self._answer_wall = time.monotonic()
         loop_start = time.monotonic()
         try:
@@ -808,6 +868,10 @@ class Runner:
             while self._pending and self._pending[0][0] <= t:
                 _, sp = self._pending.pop(0)
                 plant.set_command(sp.roll, sp.pitch, sp.yaw, sp.thrust_n)
+            if self.px4 is not None:
+                err_px4 = self._px4_step(t)
+                if err_px4:
+                    return err_px4
             for hook in self.step_hooks:
                 hook(self)
             due = self.sensors.due(t)
@@ -823,9 +887,10 @@ class Runner:
                 # up to the tick (one datagram per sensor step cost more in sendto than it saved).
                 if t % FLUSH_PERIOD_US == 0 or not self.lockstep:
                     self.link.flush()
-            if t % 1_000_000 == 0:
+            # In the px4-offboard profile PX4's heartbeat, telemetry and answers come from _px4_step.
+            if self.px4 is None and t % 1_000_000 == 0:
                 self.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
-            if t % self.ctrl_period_us == 0:
+            if self.px4 is None and t % self.ctrl_period_us == 0:
                 tick_ms = t // 1000
                 if not clock.lockstep and t > 0:
                     # Real time: the previous tick's answer must have come before this tick.
@@ -869,7 +934,7 @@ class Runner:
                             else ""
                         )
                     )
-            elif not clock.lockstep:
+            elif self.px4 is None and not clock.lockstep:
                 self.link.flush()
                 self._handle(self.link.poll(0.0), -1)
                 if self.link.refused_new:
@@ -983,6 +1048,37 @@ class Runner:
             f"(link {link.describe()})"
         )
 
+    def _px4_step(self, t: int) -> str | None:
+        """One step of the px4-offboard profile: frames in, PX4's answers and telemetry out, its command."""
+        assert self.px4 is not None and self.link is not None and self.rec is not None
+        if t % self.ctrl_period_us == 0:
+            dead = self._controller_alive()
+            if dead:
+                return dead
+        self.px4.t_us = t  # what arrives now is stamped with this step's sim time
+        self._handle(self.link.poll(0.0), -1)
+        if self.link.refused_new:
+            self._log_refused()
+        for msg in self.px4.step(t):
+            self.send(msg)
+        self.link.flush()
+        for kind, at, payload in self.px4.events:
+            if kind == "mode":  # PX4 mode / arming changes, beside the true contact mode they leave as it was
+                self.rec.write_json(
+                    topics.MODE, at, {"mode": "PI" if self._last_contact else "FF", **payload}
+                )
+                self.log(
+                    "info", f"px4: {payload['event']} (mode {payload['px4_mode']}, armed {payload['armed']})"
+                )
+            else:
+                self.fault_state(at, _failsafe_event(at, payload))
+                self.log("warning", f"px4 failsafe: offboard lost, {payload['action']}")
+        self.px4.events.clear()
+        cmd = self.px4.command()
+        if cmd is not None:
+            self.plant.set_command(*cmd)
+        return None
+
     def _stop_controller(self) -> None:
         if self.proc is not None:
             controller_process.stop(self.proc)
@@ -1002,12 +1098,32 @@ class Runner:
                 "checks": json.dumps([r.as_dict() for r in v.checks]),
                 "link_stats": json.dumps(self.link.stats.as_dict() if self.link else {}),
                 "sim_time_s": f"{t / 1e6:.6f}",
+                "startup_heartbeat_s": f"{self.startup_heartbeat_s:.3f}",
+                "startup_first_tick_s": f"{self.startup_first_tick_s:.3f}",
             },
         )
         log_path = rec.path.with_suffix(".controller.log")
         if log_path.exists():
             rec.add_attachment("controller.log", "text/plain", log_path.read_bytes()[-200_000:], t)
         return rec.close()
+
+
+def _failsafe_event(t_us: int, payload: dict[str, Any]) -> dict[str, Any]:
+    """A PX4 failsafe as a /fault/state start event (it has no end: PX4 stays in the fallback mode)."""
+    return {
+        "event": "start",
+        "t_s": t_us / 1e6,
+        "fault": "px4_offboard_loss",
+        "target": "offboard setpoints",
+        "type": "failsafe",
+        "trigger": f"no setpoint for COM_OF_LOSS_T = {payload['timeout_s']:g} s",
+        "end": payload["action"],
+        "started_s": t_us / 1e6,
+        "ended_s": None,
+        "end_reason": "",
+        "counters": {"last_setpoint_s": payload["last_setpoint_s"]},
+        "took_effect": True,
+    }
 
 
 def run(scenario: Scenario, out_dir: Path, **kw: Any) -> RunResult:
