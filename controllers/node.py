@@ -254,6 +254,10 @@ def main(argv: list[str] | None = None) -> int:
         from controllers.hybrid.tables import build_main
 
         return build_main(rest[1:])
+    if rest and rest[0] == "export-c":
+        from controllers.hybrid.export_c import export_main
+
+        return export_main(rest[1:])
     p = argparse.ArgumentParser(prog="hil-controller", description=__doc__.splitlines()[0])
     p.add_argument("--controller", default="baseline", choices=CONTROLLERS)
     p.add_argument("--mavlink", required=True, help="the harness's endpoint, udp:127.0.0.1:PORT")

@@ -22,6 +22,10 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             from controllers.hybrid.bench_explicit import verify_explicit
 
             result["verify"] = verify_explicit(args.verify, args.seed)
+        if args.c:
+            from controllers.hybrid.bench_c import bench_c
+
+            result["c"] = bench_c(args.states, args.verify, args.seed, args.float32)
     else:
         from hil.runner import run
         from hil.scenario import load_scenario
@@ -55,5 +59,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
+    b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -1,0 +1,240 @@
+"""The exported C library against the Python kernel: per-step times and agreement (``hil bench controller --c``).
+
+The library (export_c.py) is compiled with the system C compiler together with a small driver
+(``c_driver.c`` beside this file) into a cache directory keyed by the table's checksum, the storage
+precision and the generator's source, so a second run reuses it. The driver reads the cases (table,
+partition, previous input, v = [x0; vec(mref)]) from a file, calls ``el_evaluate`` on each and writes
+status, region and u0 back, with the time of each call (wall
+clock, ``CLOCK_MONOTONIC``, one call per case). The cases are those of the Python bench (``envelope_cases``: seeded states
+inside each table's envelope, online-feasible) and the Python reference is ``Table.evaluate`` on the
+same v, the same partition and the same previous input.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.bench_explicit import _seq_index, _tables, envelope_cases
+from controllers.hybrid.explicit import SUBSYSTEMS, Table
+from controllers.hybrid.export_c import CFLAGS, c_compiler, export_c
+from controllers.hybrid.tables import header_path
+from controllers.model import VehicleModel
+
+__all__ = ["CBuild", "build_c", "run_c", "bench_c", "compare_c", "CCompilerMissing"]
+
+DRIVER = Path(__file__).with_name("c_driver.c")
+_ORDER = [f"{s}/{m.value}" for s in SUBSYSTEMS for m in (Mode.FF, Mode.PI)]
+_REPS = 1  # calls per timed case (1: each case once, as the Python bench times it)
+
+
+class CCompilerMissing(RuntimeError):
+    """No system C compiler ($CC, cc, gcc, clang) on PATH."""
+
+
+@dataclass(frozen=True)
+class CBuild:
+    """A compiled driver and the library it links."""
+
+    lib: Path
+    driver: Path
+    float32: bool
+    nv_max: int
+
+
+def cache_dir() -> Path:
+    """$XDG_CACHE_HOME/aerial-hil/explicit-c (~/.cache/... when unset)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "aerial-hil" / "explicit-c"
+
+
+def build_c(
+    float32: bool = False, table_path: str | Path | None = None, model: VehicleModel | None = None
+) -> CBuild:
+    """Export the library for the table (default: shipped) and compile it with the driver (cached)."""
+    cc = c_compiler()
+    if cc is None:
+        raise CCompilerMissing("no C compiler ($CC, cc, gcc or clang) on PATH")
+    model = VehicleModel() if model is None else model
+    from controllers.hybrid.tables import default_table_path
+
+    path = Path(table_path) if table_path else default_table_path(model.N)
+    import json
+
+    sha = json.loads(header_path(path).read_text()).get("sha256", "")
+    gen = hashlib.sha256(
+        Path(__file__).with_name("export_c.py").read_bytes() + DRIVER.read_bytes()
+    ).hexdigest()
+    key = hashlib.sha256(f"{sha}:{float32}:{gen}:{cc}".encode()).hexdigest()[:16]
+    lib = cache_dir() / f"{'f32' if float32 else 'f64'}-{key}"
+    drv = lib / "el_driver"
+    if not drv.is_file():
+        cache_dir().mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix="build-", dir=cache_dir()))
+        export_c(tmp, float32, path, model)
+        srcs = sorted(str(p) for p in tmp.glob("*.c"))
+        subprocess.run(
+            [cc, *CFLAGS, "-I", str(tmp), str(DRIVER), *srcs, "-o", str(tmp / "el_driver")],
+            check=True,
+            capture_output=True,
+        )
+        if lib.exists():  # another process finished first
+            import shutil
+
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.rename(lib)
+    hdr = (lib / "explicit_law.h").read_text()
+    nv_max = int(hdr.split("#define EL_NV_MAX ")[1].split()[0])
+    return CBuild(lib, drv, float32, nv_max)
+
+
+@dataclass
+class Cases:
+    """Driver input: per case the table (index into _ORDER), partition, previous input and v."""
+
+    table: np.ndarray
+    part: np.ndarray
+    u_prev: np.ndarray
+    V: np.ndarray  # (n, nv_max), zero-padded
+
+
+def run_c(b: CBuild, cases: Cases) -> dict[str, np.ndarray]:
+    """Run the driver on ``cases``: status, region, u0, cost, time (s) per case."""
+    n = cases.table.size
+    with tempfile.TemporaryDirectory() as td:
+        fin, fout = Path(td) / "in.bin", Path(td) / "out.bin"
+        with open(fin, "wb") as f:
+            f.write(np.array([n, b.nv_max, _REPS], dtype=np.int32).tobytes())
+            for i in range(n):
+                f.write(np.array([cases.table[i], cases.part[i]], dtype=np.int32).tobytes())
+                f.write(np.array([cases.u_prev[i]], dtype=np.float64).tobytes())
+                f.write(np.ascontiguousarray(cases.V[i], dtype=np.float64).tobytes())
+        subprocess.run([str(b.driver), str(fin), str(fout)], check=True, capture_output=True)
+        rec = np.dtype([("status", "<i4"), ("region", "<i4"), ("u0", "<f8"), ("cost", "<f8"), ("t", "<f8")])
+        out = np.fromfile(fout, dtype=rec)
+    if out.size != n:
+        raise RuntimeError(f"{b.driver}: wrote {out.size} results for {n} cases")
+    return {k: out[k] for k in rec.names or ()}
+
+
+def _cases(
+    tables: dict[str, dict[Mode, Table]], calls: dict[str, list[Any]], mpcs: Any, nv_max: int
+) -> tuple[Cases, list[dict[str, Any]]]:
+    """Cases for the driver and the Python kernel's answer on each (u_prev 0, as the bench's first call)."""
+    rows: list[tuple[int, int, float, np.ndarray]] = []
+    ref: list[dict[str, Any]] = []
+    for sub in SUBSYSTEMS:
+        for _, mode, x0, mref in calls[sub]:
+            t = tables[sub][mode]
+            si = _seq_index(mpcs[sub], sub, mode)
+            part = -1 if si is None else int(np.flatnonzero(t.seq_index == si)[0])
+            v = np.concatenate([x0, t.layout.vec(mref)])
+            u, status, r = t.evaluate(v, part, 0.0)
+            vv = np.zeros(nv_max)
+            vv[: v.size] = v
+            rows.append((_ORDER.index(f"{sub}/{mode.value}"), part, 0.0, vv))
+            ref.append({"sub": sub, "u": u, "status": status, "region": r})
+    cs = Cases(
+        np.array([r[0] for r in rows], dtype=np.int32),
+        np.array([r[1] for r in rows], dtype=np.int32),
+        np.array([r[2] for r in rows]),
+        np.array([r[3] for r in rows]).reshape(len(rows), nv_max),
+    )
+    return cs, ref
+
+
+def compare_c(
+    n_states: int,
+    seed: int,
+    float32: bool = False,
+    model: VehicleModel | None = None,
+    table_path: str | Path | None = None,
+) -> dict[str, Any]:
+    """C vs Python kernel on the ``--verify`` states (``n_states`` answered per subsystem, as
+    verify_explicit draws them) and the C per-step times on them; per subsystem: cases, same status,
+    same region, max |du| where both answer, median and p99 us."""
+    model = VehicleModel() if model is None else model
+    b = build_c(float32, table_path, model)
+    specs, tables, path, mpcs = _tables(model, table_path)
+    calls = envelope_cases(specs, mpcs, n_states + n_states // 20 + 50, seed)
+    cases, ref = _cases(tables, calls, mpcs, b.nv_max)
+    res = run_c(b, cases)
+    out: dict[str, Any] = {
+        "library": str(b.lib),
+        "float32": float32,
+        "table": str(path),
+        "n_states": n_states,
+        "seed": seed,
+    }
+    subs = np.array([r["sub"] for r in ref])
+    for sub in SUBSYSTEMS:
+        idx = np.flatnonzero(subs == sub)
+        st_py = np.array([ref[i]["status"] for i in idx])
+        answered = np.flatnonzero(st_py == 1)
+        idx = idx[: answered[min(n_states, answered.size) - 1] + 1] if answered.size else idx
+        st_py = np.array([ref[i]["status"] for i in idx])
+        reg_py = np.array([ref[i]["region"] for i in idx])
+        u_py = np.array([ref[i]["u"] for i in idx])
+        st_c, reg_c, u_c = res["status"][idx], res["region"][idx], res["u0"][idx]
+        both = (st_py == 1) & (st_c == 1)
+        du = np.abs(u_c[both] - u_py[both])
+        t_us = res["t"][idx] * 1e6
+        out[sub] = {
+            "cases": int(idx.size),
+            "answered": int(np.sum(st_py == 1)),
+            "same_status": int(np.sum(st_py == st_c)),
+            "same_region": int(np.sum(reg_py == reg_c)),
+            "max_du": float(du.max()) if du.size else 0.0,
+            "p99_du": float(np.percentile(du, 99)) if du.size else 0.0,
+            "over_1e-9": int(np.sum(du > 1e-9)),
+            "median_us": float(np.median(t_us)),
+            "p99_us": float(np.percentile(t_us, 99)),
+        }
+    return out
+
+
+def bench_c(
+    n_states: int,
+    verify: int,
+    seed: int,
+    float32: bool = False,
+    model: VehicleModel | None = None,
+    table_path: str | Path | None = None,
+) -> dict[str, Any]:
+    """``hil bench controller --c``: C per-step times on the bench's states (``n_states`` per subsystem,
+    the Python bench's seed) and, with ``verify`` > 0, the agreement on the --verify states."""
+    model = VehicleModel() if model is None else model
+    b = build_c(float32, table_path, model)
+    specs, tables, path, mpcs = _tables(model, table_path)
+    calls = envelope_cases(specs, mpcs, n_states, seed)
+    cases, ref = _cases(tables, calls, mpcs, b.nv_max)
+    res = run_c(b, cases)
+    subs = np.array([r["sub"] for r in ref])
+    timing: dict[str, Any] = {}
+    for sub in SUBSYSTEMS:
+        t_us = res["t"][subs == sub] * 1e6
+        timing[sub] = {
+            "median_us": float(np.median(t_us)),
+            "p99_us": float(np.percentile(t_us, 99)),
+            "n": int(t_us.size),
+        }
+    timing["total_median_us"] = sum(timing[s]["median_us"] for s in SUBSYSTEMS)
+    sizes = (b.lib / "explicit_law.h").read_text().split("Sizes measured")[1].split("*\n")[0]
+    out: dict[str, Any] = {
+        "library": str(b.lib),
+        "float32": float32,
+        "timing": timing,
+        "sizes": " ".join(sizes.split()),
+    }
+    if verify:
+        out["agreement"] = compare_c(verify, seed, float32, model, table_path)
+    return out

@@ -1,0 +1,594 @@
+"""``hil-controller export-c``: the explicit law as a dependency-free C99 library.
+
+Output (``--out DIR``): ``explicit_law.h`` (types, the API, the table declarations, sizes), ``explicit_law.c``
+(the kernel: parameter map, per-partition tree descent, exact region test, Algorithm 1's comparison of
+full costs, the out-of-domain result, the LQR fallback law) and one ``el_<sub>_<mode>.c`` per table with
+its static const arrays. No heap, nothing from libm but ``fabs``, no global mutable state.
+
+The kernel is :func:`controllers.hybrid.lookup_kernel.evaluate` statement for statement (same loops, same
+order of the floating-point operations), so in double precision it returns the same region and the
+same input. ``--float32`` stores the region data (rows, laws, costs, tree planes) as float and keeps
+the arithmetic and the parameter map in double: it halves the flash, and the agreement is measured
+(``hil bench controller --c --float32``).
+
+Why the arrays are string literals: the tables hold ~7 million numbers; as decimal initialisers gcc
+takes ~40 s and ~340 MB per million of them, as one character-array literal per table (the bytes of the
+host's IEEE 754 doubles, read back through a union) ~4 s. The layout is the exporting host's
+(little-endian x86-64 and AArch64 alike); ``el_check`` tells a target whose byte order differs. The
+literals exceed C99's minimum of 4095 characters, which gcc and clang accept (``-Wno-overlength-strings``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.hybrid.automaton import Mode
+from controllers.hybrid.explicit import INSIDE_TOL, MANIFOLD_TOL, SUBSYSTEMS, TIE_TOL, Table
+from controllers.hybrid.mpc import _MODE_INDEX, HybridSpecs, build_specs
+from controllers.hybrid.tables import TableError, default_table_path, header_path, load_tables
+from controllers.model import VehicleModel
+
+__all__ = ["ExportResult", "export_c", "export_main", "c_compiler", "table_c_name", "CFLAGS"]
+
+MAGIC_INT = 0x454C3031  # "EL01": the first int of every index array, read back by el_check
+MAGIC_REAL = 1.5  # the first value of every real array
+CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wno-overlength-strings")
+_CHUNK = 1024  # bytes per string-literal line
+
+
+def c_compiler() -> str | None:
+    """The system C compiler ($CC, else cc, gcc or clang on PATH), or None."""
+    for name in (os.environ.get("CC", ""), "cc", "gcc", "clang"):
+        if name and (path := shutil.which(name)):
+            return path
+    return None
+
+
+def table_c_name(key: str) -> str:
+    """'lon/FF' -> 'el_lon_ff' (the C object of that table)."""
+    return "el_" + key.replace("/", "_").lower()
+
+
+@dataclass
+class ExportResult:
+    """Files written and the sizes ``size`` measured on the compiled objects (bytes; None without cc)."""
+
+    out: Path
+    files: list[Path]
+    float32: bool
+    flash_bytes: int | None
+    ram_bytes: int | None
+    sizes: dict[str, tuple[int, int, int]]  # object -> (text, data, bss)
+
+
+_ESC = {i: (chr(i) if 32 <= i < 127 and chr(i) not in '\\"?' else f"\\{i:03o}") for i in range(256)}
+
+
+def _literal(data: bytes) -> str:
+    """``data`` as adjacent C string literals, one line per _CHUNK bytes (3-digit octal escapes, so a
+    following digit is never read into an escape; '?' escaped against trigraphs)."""
+    lines = []
+    for i in range(0, len(data), _CHUNK):
+        lines.append('"' + data[i : i + _CHUNK].decode("latin-1").translate(_ESC) + '"')
+    return "\n".join(lines)
+
+
+class _Blob:
+    """One typed array of a table, filled piece by piece; offsets in elements."""
+
+    def __init__(self, dtype: type, magic: float | int) -> None:
+        self.dtype = np.dtype(dtype)
+        self.parts: list[np.ndarray] = [np.array([magic], dtype=self.dtype)]
+        self.n = 1
+
+    def add(self, a: np.ndarray) -> int:
+        a = np.ascontiguousarray(np.asarray(a).ravel(), dtype=self.dtype)
+        off = self.n
+        self.parts.append(a)
+        self.n += a.size
+        return off
+
+    def c(self, name: str, ctype: str) -> str:
+        data = np.concatenate(self.parts).astype(self.dtype.newbyteorder("="), copy=False).tobytes()
+        return (
+            f"static const union {{ unsigned char b[{len(data)}]; {ctype} a[{self.n}]; }} {name} = {{\n"
+            f"{_literal(data)}\n}};\n"
+        )
+
+
+def _table_source(key: str, t: Table, float32: bool) -> tuple[str, dict[str, int]]:
+    """The .c file of one table and its dimensions."""
+    k = t.kernel()
+    cname = table_c_name(key)
+    pm = _Blob(np.float64, MAGIC_REAL)
+    rg = _Blob(np.float32 if float32 else np.float64, MAGIC_REAL)
+    ix = _Blob(np.int32, MAGIC_INT)
+    d, nv = k.Zv.shape
+    tdim = k.Tt.shape[0]
+    n = int(k.ptr.size - 1)
+    n_leaf_entries = int(k.leaf_ids.size)
+    n_screen = int(k.screen.shape[0] // max(n_leaf_entries, 1))
+    assert t.trees is not None
+    screen_rows = (k.ptr[k.leaf_ids][:, None] + np.asarray(t.trees.screen, dtype=np.int64)).ravel()
+    for a in (k.ptr, k.part, k.roots, k.child, k.leaf_ptr, k.leaf_ids, screen_rows):
+        if a.size and (a.max() >= 2**31 or a.min() < -(2**31)):
+            raise ValueError(f"{key}: index beyond int32")
+    off = {
+        "Zv": pm.add(k.Zv),
+        "Tt": pm.add(k.Tt),
+        "v_c": pm.add(k.v_c),
+        "Hc": rg.add(k.Hc),
+        "Kc": rg.add(k.Kc),
+        "law": rg.add(k.law),
+        "seq": rg.add(k.seq),
+        "plane": rg.add(k.plane),
+        "ptr": ix.add(k.ptr),
+        "part": ix.add(k.part),
+        "roots": ix.add(k.roots),
+        "child": ix.add(k.child),
+        "leaf_ptr": ix.add(k.leaf_ptr),
+        "leaf_ids": ix.add(k.leaf_ids),
+        "screen_row": ix.add(screen_rows),
+        "seq_index": ix.add(t.seq_index),
+        "complete": ix.add(
+            np.ones(t.seq_index.size) if t.complete is None else np.asarray(t.complete, dtype=np.int32)
+        ),
+    }
+    dims = {
+        "nv": nv,
+        "d": d,
+        "t": tdim,
+        "n_regions": n,
+        "n_partitions": int(k.roots.size),
+        "n_screen": n_screen,
+    }
+    p, r, i = f"{cname}_pm", f"{cname}_rg", f"{cname}_ix"
+
+    def ptr(blob: str, field: str) -> str:
+        return f"{blob}.a + {off[field]}"
+
+    src = [
+        f"/* explicit-law table {key}: {n} regions in {dims['n_partitions']} partitions (generated by"
+        " hil-controller export-c; do not edit) */",
+        '#include "explicit_law.h"',
+        "",
+        pm.c(p, "double"),
+        rg.c(r, "el_real"),
+        ix.c(i, "int32_t"),
+        f"const el_table {cname} = {{",
+        f'    "{key}", {nv}, {d}, {tdim}, {n}, {dims["n_partitions"]}, {n_screen},',
+        f"    {p}.a, {i}.a, {r}.a,",
+        f"    {ptr(p, 'Zv')}, {ptr(p, 'Tt')}, {ptr(p, 'v_c')},",
+        f"    {ptr(r, 'Hc')}, {ptr(r, 'Kc')}, {ptr(r, 'law')}, {ptr(r, 'seq')}, {ptr(r, 'plane')},",
+        f"    {ptr(i, 'ptr')}, {ptr(i, 'part')}, {ptr(i, 'roots')}, {ptr(i, 'child')}, {ptr(i, 'leaf_ptr')},",
+        f"    {ptr(i, 'leaf_ids')}, {ptr(i, 'screen_row')}, {ptr(i, 'seq_index')}, {ptr(i, 'complete')},",
+        f"    {float(k.u_max)!r}, {float(k.R_p)!r}",
+        "};",
+        "",
+    ]
+    return "\n".join(src), dims
+
+
+def _fallback_source(specs: HybridSpecs) -> str:
+    """C data of HybridMPC.fallback: per subsystem and mode, K (terminal LQR gain), S and L."""
+    rows = []
+    for sub in SUBSYSTEMS:
+        spec = getattr(specs, sub)
+        for mode in (Mode.FF, Mode.PI):
+            ms = spec.modes[mode]
+            K = np.zeros(4)
+            S = np.zeros(4)
+            K[: spec.pwa.n] = ms.terminal.K[0]
+            S[: spec.pwa.n] = ms.S[:, 0]
+            pin = 1 if (mode is Mode.PI and sub == "lon") else 0
+            rows.append(
+                f"    {{ /* {sub}/{mode.value} */ {spec.pwa.n}, {_MODE_INDEX[mode]}, {pin}, "
+                f"{{{', '.join(repr(float(x)) for x in K)}}}, {{{', '.join(repr(float(x)) for x in S)}}}, "
+                f"{float(ms.L[0, 0])!r}, {float(spec.u_max)!r} }},"
+            )
+    return "\n".join(rows)
+
+
+_HEADER = """\
+/* explicit_law.h: the explicit hybrid MPC of aerial-hil as a dependency-free C99 library.
+ *
+ * Generated by `hil-controller export-c` from {table} (do not edit).
+ * Problem fingerprint: {fingerprint}
+ * Storage: {storage}.
+ * Sizes measured with `size` on the objects compiled with `cc {cflags}`:
+ *   {sizes}
+ *
+ * One table per subsystem (lon, lat, alt) and first mode (FF, PI). Input: the raw parameter
+ * v = [x0; vec(mref)] of controllers/hybrid/parametric.py (vec(mref) = y_ref (2, N, ny) row-major,
+ * u_ref (2, N), x_term (2, n), p (2)). el_evaluate maps v to the mp-QP parameters zeta = Zv v and
+ * theta = T'(v - v_c) (status EL_OFF_MANIFOLD when v is off the table's reference manifold), descends
+ * each partition's hyperplane tree, tests the leaf's regions H zeta <= K exactly and keeps the region of
+ * least full cost (Algorithm 1: ties within EL_TIE_TOL to the smaller u' R_p u). Out of domain (no region
+ * holds the state, or off the manifold), u0 is the caller's previous input and the status says which:
+ * the caller applies its fallback, e.g. el_fallback (the mode's saturated LQR law).
+ * No heap, no global mutable state, nothing from libm but fabs; reentrant.
+ */
+#ifndef EXPLICIT_LAW_H
+#define EXPLICIT_LAW_H
+
+#include <stdint.h>
+
+#define EL_FLOAT32 {float32}
+#if EL_FLOAT32
+typedef float el_real; /* region rows, laws, costs, tree planes (the parameter map stays double) */
+#else
+typedef double el_real;
+#endif
+
+#define EL_N {N}
+#define EL_INSIDE_TOL {inside_tol!r} /* region membership: H zeta <= K + tol (unit rows) */
+#define EL_TIE_TOL {tie_tol!r}    /* relative cost tie */
+#define EL_MANIFOLD_TOL {manifold_tol!r}
+#define EL_D_MAX {d_max}
+#define EL_T_MAX {t_max}
+#define EL_NV_MAX {nv_max}
+
+enum {{ EL_OFF_MANIFOLD = -1, EL_NO_REGION = 0, EL_OK = 1 }};
+
+typedef struct {{
+    const char *name; /* "lon/FF" */
+    int32_t nv, d, t, n_regions, n_partitions, n_screen;
+    const double *magic_pm;
+    const int32_t *magic_ix;
+    const el_real *magic_rg;
+    const double *Zv, *Tt, *v_c; /* (d, nv), (t, nv), (nv) */
+    const el_real *Hc, *Kc;      /* region r: rows ptr[r] .. ptr[r + 1] - 1 of (rows, d) and (rows) */
+    const el_real *law;          /* (n, 2 + d + d d): G0, g, F0, f, Q -- u0 = F0 zeta + G0, J = zeta'Q zeta + f'zeta + g */
+    const el_real *seq;          /* (partitions, 1 + t + t t): y0, y, Y -- theta'Y theta + y'theta + y0 */
+    const el_real *plane;        /* tree node c: plane[c (d + 1) ..] zeta <= plane[c (d + 1) + d] -> child[2 c] */
+    const int32_t *ptr, *part, *roots, *child, *leaf_ptr, *leaf_ids, *screen_row;
+    const int32_t *seq_index;    /* per partition: index into the mode sequences */
+    const int32_t *complete;     /* per partition: 1 when its exploration finished */
+    double u_max, R_p;
+}} el_table;
+
+typedef struct {{
+    int status;        /* EL_OK, EL_NO_REGION, EL_OFF_MANIFOLD */
+    int32_t region;    /* table region, -1 out of domain */
+    int32_t partition; /* partition of the region, -1 */
+    int32_t sequence;  /* mode-sequence index (controllers/hybrid/mpc.py mode_sequences), -1 */
+    int32_t n_hits;    /* regions that hold the state */
+    double u0;         /* input, saturated at u_max; u_prev out of domain */
+    double cost;       /* full cost J of the region (parameter-only terms included) */
+}} el_result;
+
+typedef struct {{
+    int32_t n, mode, pin_x; /* state size; 0 FF, 1 PI; lon PI: x, xdot read as zero error */
+    double K[4], S[4], L, u_max;
+}} el_fallback_law;
+
+{externs}
+extern const el_fallback_law el_fallback_laws[6]; /* lon FF, lon PI, lat FF, lat PI, alt FF, alt PI */
+
+/* 0 when the table's arrays read back as written (byte order and float format of the exporting host). */
+int el_check(const el_table *t);
+/* zeta (d) and theta (t) of v; 1 on the table's manifold, 0 off it. */
+int el_parameters(const el_table *t, const double *v, double *zeta, double *theta);
+/* The explicit law at v: part = one partition to search, or -1 for all (the sequence choice). */
+int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev, el_result *res);
+/* The partition of a mode-sequence index in the table, -1 when the table has none. */
+int32_t el_partition_of(const el_table *t, int32_t sequence_index);
+/* HybridMPC.fallback: u = L p - K (x0 - S p), saturated; p = the terminal parameter of the mode. */
+double el_fallback(const el_fallback_law *f, const double *x0, double p);
+
+#endif
+"""
+
+_KERNEL = """\
+/* explicit_law.c: the kernel (controllers/hybrid/lookup_kernel.py's evaluate, in C). Generated. */
+#include <math.h>
+#include "explicit_law.h"
+
+int el_check(const el_table *t)
+{
+    return (t->magic_pm[0] == 1.5 && t->magic_ix[0] == 0x454C3031 && t->magic_rg[0] == (el_real)1.5) ? 0 : -1;
+}
+
+static int parameters(const el_table *t, const double *v, double *zeta, double *theta)
+{
+    const int32_t d = t->d, nt = t->t, nv = t->nv;
+    double dd = 0.0, tt = 0.0, lim;
+    int32_t i, j;
+    for (i = 0; i < d; i++) {
+        double s = 0.0;
+        for (j = 0; j < nv; j++) s += t->Zv[i * nv + j] * v[j];
+        zeta[i] = s;
+    }
+    for (j = 0; j < nv; j++) {
+        double dj = v[j] - t->v_c[j];
+        dd += dj * dj;
+    }
+    for (i = 0; i < nt; i++) {
+        double s = 0.0;
+        for (j = 0; j < nv; j++) s += t->Tt[i * nv + j] * (v[j] - t->v_c[j]);
+        theta[i] = s;
+        tt += s * s;
+    }
+    lim = EL_MANIFOLD_TOL * (1.0 + dd);
+    return !(dd - tt > lim * lim + 1e-12); /* |d - T theta|^2 = |d|^2 - |theta|^2 (T orthonormal) */
+}
+
+int el_parameters(const el_table *t, const double *v, double *zeta, double *theta)
+{
+    return parameters(t, v, zeta, theta);
+}
+
+int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev, el_result *res)
+{
+    double zeta[EL_D_MAX], theta[EL_T_MAX];
+    const int32_t d = t->d, nt = t->t, ns = t->n_screen;
+    int32_t p, p0, p1, nh = 0, best = -1, i, j, k, q;
+    double J_min = INFINITY, u_opt = u_prev, J_best = INFINITY;
+    res->u0 = u_prev;
+    res->region = res->partition = res->sequence = -1;
+    res->n_hits = 0;
+    res->cost = INFINITY;
+    if (!parameters(t, v, zeta, theta)) {
+        res->status = EL_OFF_MANIFOLD;
+        return EL_OFF_MANIFOLD;
+    }
+    if (part < 0) {
+        p0 = 0;
+        p1 = t->n_partitions;
+    } else {
+        p0 = part;
+        p1 = part + 1;
+    }
+    for (p = p0; p < p1; p++) {
+        int32_t c = t->roots[p], lf;
+        while (c >= 0) {
+            const el_real *pl = t->plane + (int64_t)c * (d + 1);
+            double s = 0.0;
+            for (i = 0; i < d; i++) s += pl[i] * zeta[i];
+            c = (s <= pl[d]) ? t->child[2 * c] : t->child[2 * c + 1];
+        }
+        lf = -c - 1;
+        for (j = t->leaf_ptr[lf]; j < t->leaf_ptr[lf + 1]; j++) {
+            int inside = 1;
+            int32_t r;
+            for (q = j * ns; q < (j + 1) * ns; q++) {
+                const int32_t row = t->screen_row[q];
+                const el_real *h = t->Hc + (int64_t)row * d;
+                double s = -(double)t->Kc[row];
+                for (i = 0; i < d; i++) s += h[i] * zeta[i];
+                if (s > EL_INSIDE_TOL) {
+                    inside = 0;
+                    break;
+                }
+            }
+            if (!inside) continue;
+            r = t->leaf_ids[j];
+            for (k = t->ptr[r]; k < t->ptr[r + 1]; k++) {
+                const el_real *h = t->Hc + (int64_t)k * d;
+                double s = -(double)t->Kc[k];
+                for (i = 0; i < d; i++) s += h[i] * zeta[i];
+                if (s > EL_INSIDE_TOL) {
+                    inside = 0;
+                    break;
+                }
+            }
+            if (!inside) continue;
+            nh++;
+            {
+                /* Algorithm 1's comparison, on the fly: hits come in table order (partitions are
+                   contiguous id ranges, leaves sorted), the order the Python kernel compares them in */
+                const el_real *s = t->seq + (int64_t)t->part[r] * (1 + nt + nt * nt);
+                const el_real *L = t->law + (int64_t)r * (2 + d + d * d);
+                double J = s[0], u, tie;
+                for (i = 0; i < nt; i++) {
+                    double acc = 0.0;
+                    J += s[1 + i] * theta[i];
+                    for (k = 0; k < nt; k++) acc += s[1 + nt + i * nt + k] * theta[k];
+                    J += theta[i] * acc;
+                }
+                u = L[0];
+                J += L[1];
+                for (i = 0; i < d; i++) {
+                    double acc = 0.0;
+                    u += L[2 + i] * zeta[i];
+                    J += L[2 + d + i] * zeta[i];
+                    for (k = 0; k < d; k++) acc += L[2 + 2 * d + i * d + k] * zeta[k];
+                    J += zeta[i] * acc;
+                }
+                tie = EL_TIE_TOL * (1.0 + fabs(J));
+                if (J < J_min - tie) {
+                    J_min = J;
+                    u_opt = u;
+                    best = r;
+                    J_best = J;
+                } else if (fabs(J - J_min) <= tie && u * t->R_p * u <= u_opt * t->R_p * u_opt) {
+                    J_min = J;
+                    u_opt = u;
+                    best = r;
+                    J_best = J;
+                }
+            }
+        }
+    }
+    res->n_hits = nh;
+    if (nh == 0) {
+        res->status = EL_NO_REGION;
+        return EL_NO_REGION;
+    }
+    if (u_opt > t->u_max) u_opt = t->u_max;
+    if (u_opt < -t->u_max) u_opt = -t->u_max;
+    res->status = EL_OK;
+    res->u0 = u_opt;
+    res->region = best;
+    res->partition = t->part[best];
+    res->sequence = t->seq_index[res->partition];
+    res->cost = J_best;
+    return EL_OK;
+}
+
+int32_t el_partition_of(const el_table *t, int32_t sequence_index)
+{
+    int32_t p;
+    for (p = 0; p < t->n_partitions; p++)
+        if (t->seq_index[p] == sequence_index) return p;
+    return -1;
+}
+
+double el_fallback(const el_fallback_law *f, const double *x0, double p)
+{
+    double u = f->L * p;
+    int32_t i;
+    if (!(p == p) || fabs(p) > 1e300) return 0.0; /* no usable target: level attitude / hover thrust */
+    for (i = 0; i < f->n; i++) {
+        double e = x0[i] - f->S[i] * p;
+        if (!(e == e) || fabs(e) > 1e300 || (f->pin_x && i < 2)) e = 0.0;
+        u -= f->K[i] * e;
+    }
+    if (u > f->u_max) u = f->u_max;
+    if (u < -f->u_max) u = -f->u_max;
+    return u;
+}
+
+const el_fallback_law el_fallback_laws[6] = {
+{fallback}
+};
+"""
+
+
+def _object_sizes(cc: str, out: Path, sources: list[Path]) -> dict[str, tuple[int, int, int]]:
+    """Compile each source to an object in a scratch dir of ``out`` and read ``size`` (text, data, bss)."""
+    size = shutil.which("size")
+    objdir = out / ".obj"
+    objdir.mkdir(exist_ok=True)
+    res = {}
+    for src in sources:
+        obj = objdir / (src.stem + ".o")
+        subprocess.run([cc, *CFLAGS, "-c", str(src), "-o", str(obj)], check=True, capture_output=True)
+        if size is None:
+            continue
+        line = subprocess.run([size, str(obj)], check=True, capture_output=True, text=True).stdout
+        text, data, bss = (int(x) for x in line.splitlines()[1].split()[:3])
+        res[src.name] = (text, data, bss)
+    return res
+
+
+def export_c(
+    out: str | Path,
+    float32: bool = False,
+    table_path: str | Path | None = None,
+    model: VehicleModel | None = None,
+    measure: bool = True,
+) -> ExportResult:
+    """Write the C library for the tables of ``table_path`` (default: the shipped ones) into ``out``.
+
+    Raises :class:`TableError` (one line) for a table the Python loader refuses (fingerprint, model,
+    checksum). ``measure``: compile the objects with the system cc and record their ``size`` figures
+    in the header (the header is written again with them)."""
+    model = VehicleModel() if model is None else model
+    specs = build_specs(model)
+    path = Path(table_path) if table_path else default_table_path(model.N)
+    tables = load_tables(path, specs)
+    import json
+
+    fingerprint = json.loads(header_path(path).read_text()).get("fingerprint", "")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    dims_all: list[dict[str, int]] = []
+    names = []
+    for sub in SUBSYSTEMS:
+        for mode in (Mode.FF, Mode.PI):
+            t = tables[sub].get(mode)
+            if t is None:
+                continue
+            key = f"{sub}/{mode.value}"
+            src, dims = _table_source(key, t, float32)
+            f = out / f"{table_c_name(key)}.c"
+            f.write_text(src)
+            files.append(f)
+            dims_all.append(dims)
+            names.append(table_c_name(key))
+    kern = out / "explicit_law.c"
+    kern.write_text(_KERNEL.replace("{fallback}", _fallback_source(specs)))
+    files.insert(0, kern)
+    hdr = out / "explicit_law.h"
+
+    def header(sizes: str) -> str:
+        return _HEADER.format(
+            table=path.name,
+            fingerprint=fingerprint,
+            storage=(
+                "float32 region data, double arithmetic and parameter map" if float32 else "double throughout"
+            ),
+            cflags=" ".join(CFLAGS),
+            sizes=sizes,
+            float32=1 if float32 else 0,
+            N=model.N,
+            inside_tol=INSIDE_TOL,
+            tie_tol=TIE_TOL,
+            manifold_tol=MANIFOLD_TOL,
+            d_max=max(x["d"] for x in dims_all),
+            t_max=max(x["t"] for x in dims_all),
+            nv_max=max(x["nv"] for x in dims_all),
+            externs="\n".join(f"extern const el_table {n};" for n in names),
+        )
+
+    hdr.write_text(header("not measured"))
+    files.insert(0, hdr)
+    cc = c_compiler() if measure else None
+    sizes: dict[str, tuple[int, int, int]] = {}
+    flash = ram = None
+    if cc is not None:
+        sizes = _object_sizes(cc, out, files[1:])
+        if sizes:
+            flash = sum(s[0] + s[1] for s in sizes.values())  # code + const data (+ initialised data)
+            ram = sum(s[1] + s[2] for s in sizes.values())  # initialised + zeroed data
+            per = ", ".join(f"{k} {v[0]}" for k, v in sizes.items())
+            hdr.write_text(
+                header(
+                    f"flash (text + data) {flash} bytes, RAM (data + bss) {ram} bytes; text per object: {per}"
+                    "\n *   (plus the caller's stack: el_evaluate keeps zeta, theta and scalars, < 300 bytes)"
+                )
+            )
+        shutil.rmtree(out / ".obj", ignore_errors=True)
+    return ExportResult(out, files, float32, flash, ram, sizes)
+
+
+def export_main(argv: list[str] | None = None) -> int:
+    """``hil-controller export-c``: write the explicit law as a C99 library."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="hil-controller export-c", description=export_main.__doc__)
+    p.add_argument("--out", default="explicit_law_c", help="output directory (default ./explicit_law_c)")
+    p.add_argument("--float32", action="store_true", help="store the region data as float")
+    p.add_argument("--table", help="table file (default: the shipped controllers/data/...)")
+    p.add_argument("--model", help="VehicleModel overrides (YAML) the table must have been built for")
+    args = p.parse_args(argv)
+    try:
+        model = VehicleModel.from_yaml(args.model) if args.model else VehicleModel()
+        res = export_c(args.out, args.float32, args.table, model)
+    except (TableError, ValueError) as exc:
+        sys.stderr.write(f"hil-controller export-c: {exc}\n")
+        return 2
+    except (OSError, subprocess.CalledProcessError) as exc:
+        sys.stderr.write(f"hil-controller export-c: {exc}\n")
+        return 1
+    summary: dict[str, Any] = {
+        "out": str(res.out),
+        "files": [f.name for f in res.files],
+        "float32": res.float32,
+        "flash_bytes": res.flash_bytes,
+        "ram_bytes": res.ram_bytes,
+    }
+    import json
+
+    sys.stdout.write(json.dumps(summary) + "\n")
+    return 0
