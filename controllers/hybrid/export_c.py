@@ -32,7 +32,8 @@ import numpy as np
 
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.explicit import INSIDE_TOL, MANIFOLD_TOL, SUBSYSTEMS, TIE_TOL, Table
-from controllers.hybrid.mpc import _MODE_INDEX, HybridSpecs, build_specs
+from controllers.hybrid.mpc import _MODE_INDEX, HybridSpecs, build_specs, contact_stiffness, theta_force_min
+from controllers.hybrid.parametric import RefLayout
 from controllers.hybrid.tables import TableError, default_table_path, header_path, load_tables
 from controllers.model import VehicleModel
 
@@ -197,6 +198,23 @@ def _fallback_source(specs: HybridSpecs) -> str:
     return "\n".join(rows)
 
 
+def _model_source(specs: HybridSpecs) -> str:
+    """C initialiser of el_model (the constants of mpc.py's reference functions)."""
+    m, cfg = specs.model, specs.config
+    bp, _, cp = m.attitude("pitch")
+    br, _, cr = m.attitude("roll")
+    mg = m.m * m.g
+    vals = [
+        m.m, m.g, m.Ts, m.dx_min, bp, cp, br, cr, contact_stiffness(m),
+        m.lambda_lon_ff, m.lambda_lat_ff, m.lambda_lat_pi, m.lambda_alt_ff, m.lambda_alt_pi,
+        cfg.force_default,
+        -mg * (theta_force_min(m, cfg) - cfg.theta_margin),
+        mg * (cfg.theta_contact_max - cfg.theta_margin),
+        cfg.governor, cfg.governor_alt, cfg.x_ff_margin,
+    ]  # fmt: skip
+    return "    " + ", ".join(repr(float(x)) for x in vals) + f", {m.N}"
+
+
 _HEADER = """\
 /* explicit_law.h: the explicit hybrid MPC of aerial-hil as a dependency-free C99 library.
  *
@@ -272,6 +290,36 @@ typedef struct {{
 
 {externs}
 extern const el_fallback_law el_fallback_laws[6]; /* lon FF, lon PI, lat FF, lat PI, alt FF, alt PI */
+
+/* What the parameter map needs of the model and the MPC config (controllers/model.py, mpc.py MPCConfig). */
+typedef struct {{
+    double m, g, Ts, dx_min;
+    double b_pitch, c_pitch, b_roll, c_roll, contact_stiffness; /* 1/s^2 */
+    double lambda_lon_ff, lambda_lat_ff, lambda_lat_pi, lambda_alt_ff, lambda_alt_pi; /* 1/s */
+    double force_default, force_lo, force_hi; /* N: the PI force reference and its admissible range */
+    double governor, governor_alt, x_ff_margin; /* m */
+    int32_t N;
+}} el_model_params;
+extern const el_model_params el_model;
+
+/* The mission reference in the subsystem's coordinates (mpc.py's Reference): x is the paper's pad-to-
+ * surface coordinate (m, <= 0 at the surface), y, z NED (m), velocities m/s, force F_x (N; has_force 0:
+ * the default force). */
+typedef struct {{
+    double x, y, z, vx, vy, vz, force;
+    int has_force;
+}} el_reference;
+
+/* v = [x0; vec(mref)] of mpc.py's lon_reference / lat_reference / alt_reference (lengths
+ * EL_NV_LON, EL_NV_LAT, EL_NV_ALT): the raw parameter el_evaluate takes. */
+#define EL_NV_LON {nv_lon}
+#define EL_NV_LAT {nv_lat}
+#define EL_NV_ALT {nv_alt}
+void el_lon_parameters(const el_reference *ref, const double x0[4], double *v);
+void el_lat_parameters(const el_reference *ref, const double x0[4], double *v);
+void el_alt_parameters(const el_reference *ref, const double x0[2], double *v);
+/* mpc.py's force_reference: the PI force to track (N). */
+double el_force_reference(const el_reference *ref);
 
 /* 0 when the table's arrays read back as written (byte order and float format of the exporting host). */
 int el_check(const el_table *t);
@@ -460,6 +508,100 @@ double el_fallback(const el_fallback_law *f, const double *x0, double p)
 const el_fallback_law el_fallback_laws[6] = {
 {fallback}
 };
+
+const el_model_params el_model = {
+{model}
+};
+
+static double clamp(double a, double lo, double hi) { return a < lo ? lo : (a > hi ? hi : a); }
+
+static int finite(double a) { return a == a && fabs(a) <= 1.7976931348623157e308; }
+
+/* mpc.py _governed: the terminal target limited to what one horizon can reach */
+static double governed(double target, double x0, double v0, double reach, double horizon)
+{
+    double centre = x0 + v0 * horizon;
+    if (!(finite(centre) && finite(target))) return target;
+    return clamp(target, centre - reach, centre + reach);
+}
+
+double el_force_reference(const el_reference *ref)
+{
+    double f = ref->has_force ? ref->force : el_model.force_default;
+    return finite(f) ? clamp(f, el_model.force_lo, el_model.force_hi) : f;
+}
+
+/* v layout: x0 (n), y_ref (2, N, ny), u_ref (2, N), x_term (2, n), p (2) */
+void el_lon_parameters(const el_reference *ref, const double x0[4], double *v)
+{
+    const int N = el_model.N, ny = 5, n = 4;
+    const double Ts = el_model.Ts, g = el_model.g, mg = el_model.m * el_model.g;
+    const double th_v = -el_model.lambda_lon_ff * ref->vx / g;
+    const double F = el_force_reference(ref), th_F = -F / mg;
+    double *y = v + n, *u = y + 2 * N * ny, *xt = u + 2 * N, *p = xt + 2 * n;
+    double xN, tgt;
+    int k, i;
+    for (i = 0; i < n; i++) v[i] = x0[i];
+    for (k = 0; k < N; k++) {
+        double xr = ref->x + ref->vx * Ts * k;
+        double *a = y + k * ny, *b = y + (N + k) * ny;
+        a[0] = xr; a[1] = ref->vx; a[2] = th_v; a[3] = 0.0; a[4] = 0.0;
+        b[0] = xr < 0.0 ? xr : 0.0; b[1] = 0.0; b[2] = th_F; b[3] = 0.0; b[4] = F;
+        u[k] = th_v * el_model.b_pitch / el_model.c_pitch;
+        u[N + k] = th_F * (el_model.b_pitch - el_model.contact_stiffness) / el_model.c_pitch;
+    }
+    xN = ref->x + ref->vx * Ts * N;
+    tgt = governed(xN, x0[0], x0[1], el_model.governor, N * Ts);
+    xt[0] = xN; xt[1] = ref->vx; xt[2] = th_v; xt[3] = 0.0;
+    xt[4] = 0.0; xt[5] = 0.0; xt[6] = th_F; xt[7] = 0.0;
+    p[0] = tgt < -el_model.x_ff_margin ? tgt : -el_model.x_ff_margin;
+    p[1] = th_F;
+}
+
+void el_lat_parameters(const el_reference *ref, const double x0[4], double *v)
+{
+    const int N = el_model.N, ny = 4, n = 4;
+    const double Ts = el_model.Ts, g = el_model.g;
+    const double lam[2] = {el_model.lambda_lat_ff, el_model.lambda_lat_pi};
+    double *y = v + n, *u = y + 2 * N * ny, *xt = u + 2 * N, *p = xt + 2 * n;
+    double yN, tgt;
+    int k, i;
+    for (i = 0; i < n; i++) v[i] = x0[i];
+    yN = ref->y + ref->vy * Ts * N;
+    tgt = governed(yN, x0[0], x0[1], el_model.governor, N * Ts);
+    for (i = 0; i < 2; i++) {
+        double ph = lam[i] * ref->vy / g;
+        for (k = 0; k < N; k++) {
+            double *a = y + (i * N + k) * ny;
+            a[0] = ref->y + ref->vy * Ts * k; a[1] = ref->vy; a[2] = ph; a[3] = 0.0;
+            u[i * N + k] = ph * el_model.b_roll / el_model.c_roll;
+        }
+        xt[i * n + 0] = yN; xt[i * n + 1] = ref->vy; xt[i * n + 2] = ph; xt[i * n + 3] = 0.0;
+        p[i] = tgt;
+    }
+}
+
+void el_alt_parameters(const el_reference *ref, const double x0[2], double *v)
+{
+    const int N = el_model.N, ny = 2, n = 2;
+    const double Ts = el_model.Ts;
+    const double lam[2] = {el_model.lambda_alt_ff, el_model.lambda_alt_pi};
+    double *y = v + n, *u = y + 2 * N * ny, *xt = u + 2 * N, *p = xt + 2 * n;
+    double zN, tgt;
+    int k, i;
+    for (i = 0; i < n; i++) v[i] = x0[i];
+    zN = ref->z + ref->vz * Ts * N;
+    tgt = governed(zN, x0[0], x0[1], el_model.governor_alt, N * Ts);
+    for (i = 0; i < 2; i++) {
+        for (k = 0; k < N; k++) {
+            double *a = y + (i * N + k) * ny;
+            a[0] = ref->z + ref->vz * Ts * k; a[1] = ref->vz;
+            u[i * N + k] = -el_model.m * lam[i] * ref->vz;
+        }
+        xt[i * n + 0] = zN; xt[i * n + 1] = ref->vz;
+        p[i] = tgt;
+    }
+}
 """
 
 
@@ -517,7 +659,9 @@ def export_c(
             dims_all.append(dims)
             names.append(table_c_name(key))
     kern = out / "explicit_law.c"
-    kern.write_text(_KERNEL.replace("{fallback}", _fallback_source(specs)))
+    kern.write_text(
+        _KERNEL.replace("{fallback}", _fallback_source(specs)).replace("{model}", _model_source(specs))
+    )
     files.insert(0, kern)
     hdr = out / "explicit_law.h"
 
@@ -539,6 +683,9 @@ def export_c(
             t_max=max(x["t"] for x in dims_all),
             nv_max=max(x["nv"] for x in dims_all),
             externs="\n".join(f"extern const el_table {n};" for n in names),
+            nv_lon=4 + RefLayout(model.N, 5, 4).size,
+            nv_lat=4 + RefLayout(model.N, 4, 4).size,
+            nv_alt=2 + RefLayout(model.N, 2, 2).size,
         )
 
     hdr.write_text(header("not measured"))
