@@ -13,7 +13,9 @@ same v, the same partition and the same previous input.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import shutil
 import subprocess
 import tempfile
 from dataclasses import dataclass
@@ -26,10 +28,20 @@ from controllers.hybrid.automaton import Mode
 from controllers.hybrid.bench_explicit import _seq_index, _tables, envelope_cases
 from controllers.hybrid.explicit import SUBSYSTEMS, Table
 from controllers.hybrid.export_c import CFLAGS, c_compiler, export_c
-from controllers.hybrid.tables import header_path
+from controllers.hybrid.tables import default_table_path, header_path
 from controllers.model import VehicleModel
+from hil.links.cbuild import compile_c, default_cache_dir, find_compiler
 
-__all__ = ["CBuild", "build_c", "run_c", "bench_c", "compare_c", "CCompilerMissing"]
+__all__ = [
+    "CBuild",
+    "build_c",
+    "build_library",
+    "link_with_library",
+    "run_c",
+    "bench_c",
+    "compare_c",
+    "CCompilerMissing",
+]
 
 DRIVER = Path(__file__).with_name("c_driver.c")
 _ORDER = [f"{s}/{m.value}" for s in SUBSYSTEMS for m in (Mode.FF, Mode.PI)]
@@ -51,47 +63,55 @@ class CBuild:
 
 
 def cache_dir() -> Path:
-    """$XDG_CACHE_HOME/aerial-hil/explicit-c (~/.cache/... when unset)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "aerial-hil" / "explicit-c"
+    """hil.links.cbuild's cache directory / explicit-c."""
+    return default_cache_dir() / "explicit-c"
+
+
+def build_library(
+    float32: bool = False, table_path: str | Path | None = None, model: VehicleModel | None = None
+) -> Path:
+    """The exported library with its compiled objects (``obj/*.o``), in the cache; exported on first use."""
+    if c_compiler() is None:
+        raise CCompilerMissing(find_compiler().reason)
+    model = VehicleModel() if model is None else model
+    path = Path(table_path) if table_path else default_table_path(model.N)
+    sha = json.loads(header_path(path).read_text()).get("sha256", "")
+    gen = hashlib.sha256(Path(__file__).with_name("export_c.py").read_bytes()).hexdigest()
+    key = hashlib.sha256(f"{sha}:{float32}:{gen}:{c_compiler()}".encode()).hexdigest()[:16]
+    lib = cache_dir() / f"{'f32' if float32 else 'f64'}-{key}"
+    if not (lib / "obj" / "explicit_law.o").is_file():
+        cache_dir().mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix="build-", dir=cache_dir()))
+        export_c(tmp, float32, path, model, keep_objects=True)
+        try:
+            tmp.rename(lib)
+        except OSError:  # another process finished first: theirs is complete
+            shutil.rmtree(tmp, ignore_errors=True)
+    return lib
+
+
+def link_with_library(lib: Path, sources: list[Path], output: Path, mavlink: bool = False) -> Path:
+    """Compile ``sources`` and link them with the library's objects (hil.links.cbuild)."""
+    objs = sorted((lib / "obj").glob("*.o"))
+    return compile_c(
+        [*sources, *objs],
+        output,
+        include_dirs=[lib],
+        flags=[*CFLAGS[1:], "-lm"],
+        with_mavlink=mavlink,
+    )
 
 
 def build_c(
     float32: bool = False, table_path: str | Path | None = None, model: VehicleModel | None = None
 ) -> CBuild:
-    """Export the library for the table (default: shipped) and compile it with the driver (cached)."""
-    cc = c_compiler()
-    if cc is None:
-        raise CCompilerMissing("no C compiler ($CC, cc, gcc or clang) on PATH")
-    model = VehicleModel() if model is None else model
-    from controllers.hybrid.tables import default_table_path
-
-    path = Path(table_path) if table_path else default_table_path(model.N)
-    import json
-
-    sha = json.loads(header_path(path).read_text()).get("sha256", "")
-    gen = hashlib.sha256(
-        Path(__file__).with_name("export_c.py").read_bytes() + DRIVER.read_bytes()
-    ).hexdigest()
-    key = hashlib.sha256(f"{sha}:{float32}:{gen}:{cc}".encode()).hexdigest()[:16]
-    lib = cache_dir() / f"{'f32' if float32 else 'f64'}-{key}"
-    drv = lib / "el_driver"
+    """The library (cached) and the driver linked with it."""
+    lib = build_library(float32, table_path, model)
+    drv = lib / f"el_driver-{hashlib.sha256(DRIVER.read_bytes()).hexdigest()[:8]}"
     if not drv.is_file():
-        cache_dir().mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix="build-", dir=cache_dir()))
-        export_c(tmp, float32, path, model)
-        srcs = sorted(str(p) for p in tmp.glob("*.c"))
-        subprocess.run(
-            [cc, *CFLAGS, "-I", str(tmp), str(DRIVER), *srcs, "-o", str(tmp / "el_driver")],
-            check=True,
-            capture_output=True,
-        )
-        if lib.exists():  # another process finished first
-            import shutil
-
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            tmp.rename(lib)
+        tmp = drv.with_name(drv.name + f".{os.getpid()}")
+        link_with_library(lib, [DRIVER], tmp)
+        tmp.rename(drv)
     hdr = (lib / "explicit_law.h").read_text()
     nv_max = int(hdr.split("#define EL_NV_MAX ")[1].split()[0])
     return CBuild(lib, drv, float32, nv_max)

@@ -32,7 +32,7 @@ import numpy as np
 from controllers.base import ControlInput, ControlOutput, Reference
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.controller import HybridOnline
-from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD, KernelTable, pack, run
+from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD, KernelTable, evaluate, pack, run
 from controllers.hybrid.mpc import (
     DEFAULT_SOLVER,
     HybridMPC,
@@ -393,7 +393,8 @@ class Table:
         if self._kernel is None:
             self._kernel = pack(
                 self.Zv, self.T, self.v_c, self.Hc, self.Kc, self.ptr, self.FU[:, 0], self.GU[:, 0],
-                self.Qz, self.fz, self.gz, self.part, self.Y, self.y, self.y0, self.index(), self.u_max, self.R_p,
+                self.Qz, self.fz, self.gz, self.part, self.Y, self.y, self.y0, self.seq_index, self.index(),
+                self.u_max, self.R_p, (INSIDE_TOL, TIE_TOL, MANIFOLD_TOL),
             )  # fmt: skip
         return self._kernel
 
@@ -401,11 +402,24 @@ class Table:
         """Indexed Algorithm 1 from v = [x0; vec(mref)]: (u0, status, region), the same as
         ``table_traversal`` at this v's parameters. status: 1 a region holds the state, 0 none does
         (u0 = u_prev), STATUS_OFF_MANIFOLD the reference is not the table's. ``part``: the one
-        partition to search, -1 for all. ``last_hits``: the regions holding the state."""
+        partition to search, -1 for all. ``last_hits``: the regions holding the state (a view of the
+        kernel's scratch, valid until the next lookup)."""
         k = self.kernel()
-        u, status, r, nh = run(k, v, part, u_prev, INSIDE_TOL, TIE_TOL, MANIFOLD_TOL)
-        self.last_hits = k.hits[:nh].copy()
+        u, status, r, nh, _ = run(k, v, part, u_prev)
+        self.last_hits = k.hits[:nh]
         return u, status, r
+
+    def evaluate_ref(
+        self, x0: np.ndarray, mref: MPCReference, part: int, u_prev: float
+    ) -> tuple[float, int, int, int]:
+        """:meth:`evaluate` at (x0, mref) without building v (the controller's call): (u0, status,
+        region, mode-sequence index or -1)."""
+        k = self._kernel if self._kernel is not None else self.kernel()
+        u, status, r, nh, si = evaluate(
+            x0, mref.y_ref, mref.u_ref, mref.x_term, mref.p, part, u_prev, k.F, k.I, k.hits
+        )
+        self.last_hits = k.hits[:nh]
+        return u, status, r, si
 
 
 def _clip(u: float, u_max: float) -> float:
@@ -667,11 +681,14 @@ class ExplicitMPC:
             part = self._parts.get((mode, sequence_index), -2)
             if part == -2:
                 return self.u_prev, False, -1, -1
+        si = -1
         if self.method == "indexed":
-            u, status, r = t.evaluate(np.concatenate([x0, t.layout.vec(ref)]), part, self.u_prev)
+            u, status, r, si = t.evaluate_ref(x0, ref, part, self.u_prev)
             if status == STATUS_OFF_MANIFOLD:
                 return self.u_prev, False, -1, -1
             ok = status == 1
+            if ok and not self._open[mode]:
+                return u, True, si, r
         else:
             par = t.parameters(x0, ref)
             if par is None:

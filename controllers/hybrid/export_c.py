@@ -20,7 +20,6 @@ literals exceed C99's minimum of 4095 characters, which gcc and clang accept (``
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -36,6 +35,7 @@ from controllers.hybrid.mpc import _MODE_INDEX, HybridSpecs, build_specs, contac
 from controllers.hybrid.parametric import RefLayout
 from controllers.hybrid.tables import TableError, default_table_path, header_path, load_tables
 from controllers.model import VehicleModel
+from hil.links.cbuild import BuildError, compile_c, find_compiler
 
 __all__ = ["ExportResult", "export_c", "export_main", "c_compiler", "table_c_name", "CFLAGS"]
 
@@ -46,11 +46,8 @@ _CHUNK = 1024  # bytes per string-literal line
 
 
 def c_compiler() -> str | None:
-    """The system C compiler ($CC, else cc, gcc or clang on PATH), or None."""
-    for name in (os.environ.get("CC", ""), "cc", "gcc", "clang"):
-        if name and (path := shutil.which(name)):
-            return path
-    return None
+    """The system C compiler (hil.links.cbuild's choice: $CC, else cc, gcc or clang on PATH), or None."""
+    return find_compiler().path
 
 
 def table_c_name(key: str) -> str:
@@ -605,15 +602,15 @@ void el_alt_parameters(const el_reference *ref, const double x0[2], double *v)
 """
 
 
-def _object_sizes(cc: str, out: Path, sources: list[Path]) -> dict[str, tuple[int, int, int]]:
-    """Compile each source to an object in a scratch dir of ``out`` and read ``size`` (text, data, bss)."""
+def _object_sizes(objdir: Path, sources: list[Path]) -> dict[str, tuple[int, int, int]]:
+    """Compile each source to ``objdir/<stem>.o`` (hil.links.cbuild) and read ``size`` (text, data, bss)."""
     size = shutil.which("size")
-    objdir = out / ".obj"
     objdir.mkdir(exist_ok=True)
     res = {}
     for src in sources:
-        obj = objdir / (src.stem + ".o")
-        subprocess.run([cc, *CFLAGS, "-c", str(src), "-o", str(obj)], check=True, capture_output=True)
+        obj = compile_c(
+            [src], objdir / (src.stem + ".o"), flags=CFLAGS[1:], object_only=True, with_mavlink=False
+        )
         if size is None:
             continue
         line = subprocess.run([size, str(obj)], check=True, capture_output=True, text=True).stdout
@@ -628,12 +625,13 @@ def export_c(
     table_path: str | Path | None = None,
     model: VehicleModel | None = None,
     measure: bool = True,
+    keep_objects: bool = False,
 ) -> ExportResult:
     """Write the C library for the tables of ``table_path`` (default: the shipped ones) into ``out``.
 
     Raises :class:`TableError` (one line) for a table the Python loader refuses (fingerprint, model,
     checksum). ``measure``: compile the objects with the system cc and record their ``size`` figures
-    in the header (the header is written again with them)."""
+    in the header (the header is written again with them); ``keep_objects``: leave them in ``out/obj``."""
     model = VehicleModel() if model is None else model
     specs = build_specs(model)
     path = Path(table_path) if table_path else default_table_path(model.N)
@@ -690,11 +688,10 @@ def export_c(
 
     hdr.write_text(header("not measured"))
     files.insert(0, hdr)
-    cc = c_compiler() if measure else None
     sizes: dict[str, tuple[int, int, int]] = {}
     flash = ram = None
-    if cc is not None:
-        sizes = _object_sizes(cc, out, files[1:])
+    if measure and c_compiler() is not None:
+        sizes = _object_sizes(out / "obj", files[1:])
         if sizes:
             flash = sum(s[0] + s[1] for s in sizes.values())  # code + const data (+ initialised data)
             ram = sum(s[1] + s[2] for s in sizes.values())  # initialised + zeroed data
@@ -705,7 +702,8 @@ def export_c(
                     "\n *   (plus the caller's stack: el_evaluate keeps zeta, theta and scalars, < 300 bytes)"
                 )
             )
-        shutil.rmtree(out / ".obj", ignore_errors=True)
+        if not keep_objects:
+            shutil.rmtree(out / "obj", ignore_errors=True)
     return ExportResult(out, files, float32, flash, ram, sizes)
 
 
@@ -725,7 +723,7 @@ def export_main(argv: list[str] | None = None) -> int:
     except (TableError, ValueError) as exc:
         sys.stderr.write(f"hil-controller export-c: {exc}\n")
         return 2
-    except (OSError, subprocess.CalledProcessError) as exc:
+    except (OSError, subprocess.CalledProcessError, BuildError) as exc:
         sys.stderr.write(f"hil-controller export-c: {exc}\n")
         return 1
     summary: dict[str, Any] = {
