@@ -34,6 +34,7 @@ def test_c_library_agrees_with_python_kernel() -> None:
         assert r["same_status"] == r["cases"], r  # also where the table cannot answer
         assert r["same_region"] == r["cases"], r
         assert r["max_du"] <= 1e-9, r
+        assert r["max_dcost_rel"] <= 1e-9, r  # Algorithm 1's full cost of the chosen region
 
 
 @pytest.mark.skipif(NO_CC, reason="no C compiler ($CC, cc, gcc or clang) on PATH")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -159,10 +160,14 @@ def _cases(
             part = -1 if si is None else int(np.flatnonzero(t.seq_index == si)[0])
             v = np.concatenate([x0, t.layout.vec(mref)])
             u, status, r = t.evaluate(v, part, 0.0)
+            J = math.nan
+            if status == 1:
+                zeta, theta = t.parameters(x0, mref)  # type: ignore[misc]  # on the manifold: a region held it
+                J = t.region_cost(r, zeta, float(t.seq_costs(theta)[t.part[r]]))
             vv = np.zeros(nv_max)
             vv[: v.size] = v
             rows.append((_ORDER.index(f"{sub}/{mode.value}"), part, 0.0, vv))
-            ref.append({"sub": sub, "u": u, "status": status, "region": r})
+            ref.append({"sub": sub, "u": u, "status": status, "region": r, "cost": J})
     cs = Cases(
         np.array([r[0] for r in rows], dtype=np.int32),
         np.array([r[1] for r in rows], dtype=np.int32),
@@ -207,6 +212,8 @@ def compare_c(
         st_c, reg_c, u_c = res["status"][idx], res["region"][idx], res["u0"][idx]
         both = (st_py == 1) & (st_c == 1)
         du = np.abs(u_c[both] - u_py[both])
+        J_py = np.array([ref[i]["cost"] for i in idx])[both]
+        dJ = np.abs(res["cost"][idx][both] - J_py) / (1.0 + np.abs(J_py))
         t_us = res["t"][idx] * 1e6
         out[sub] = {
             "cases": int(idx.size),
@@ -216,6 +223,7 @@ def compare_c(
             "max_du": float(du.max()) if du.size else 0.0,
             "p99_du": float(np.percentile(du, 99)) if du.size else 0.0,
             "over_1e-9": int(np.sum(du > 1e-9)),
+            "max_dcost_rel": float(dJ.max()) if dJ.size else 0.0,  # |J_c - J_py| / (1 + |J_py|)
             "median_us": float(np.median(t_us)),
             "p99_us": float(np.percentile(t_us, 99)),
         }

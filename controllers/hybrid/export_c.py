@@ -261,7 +261,7 @@ typedef struct {{
     const el_real *magic_rg;
     const double *Zv, *Tt, *v_c; /* (d, nv), (t, nv), (nv) */
     const el_real *Hc, *Kc;      /* region r: rows ptr[r] .. ptr[r + 1] - 1 of (rows, d) and (rows) */
-    const el_real *law;          /* (n, 2 + d + d d): G0, g, F0, f, Q -- u0 = F0 zeta + G0, J = zeta'Q zeta + f'zeta + g */
+    const el_real *law;          /* (n, 2 + 2 d + d d): G0, g, F0, f, Q -- u0 = F0 zeta + G0, J = zeta'Q zeta + f'zeta + g */
     const el_real *seq;          /* (partitions, 1 + t + t t): y0, y, Y -- theta'Y theta + y'theta + y0 */
     const el_real *plane;        /* tree node c: plane[c (d + 1) ..] zeta <= plane[c (d + 1) + d] -> child[2 c] */
     const int32_t *ptr, *part, *roots, *child, *leaf_ptr, *leaf_ids, *screen_row;
@@ -431,7 +431,7 @@ int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev,
                 /* Algorithm 1's comparison, on the fly: hits come in table order (partitions are
                    contiguous id ranges, leaves sorted), the order the Python kernel compares them in */
                 const el_real *s = t->seq + (int64_t)t->part[r] * (1 + nt + nt * nt);
-                const el_real *L = t->law + (int64_t)r * (2 + d + d * d);
+                const el_real *L = t->law + (int64_t)r * (2 + 2 * d + d * d);
                 double J = s[0], u, tie;
                 for (i = 0; i < nt; i++) {
                     double acc = 0.0;
