@@ -12,12 +12,15 @@ a re-tune of mpc.py, controller parameters or the model makes the shipped table 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import logging
 import multiprocessing as mp
+import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -197,17 +200,20 @@ def build_tables(
     tasks = [(ts, mans[ts.key], i, s, opts) for ts in tss for i, s in enumerate(seqs) if s[0] is ts.mode]
     tasks.sort(key=lambda t: -len([m for m in t[3] if m is Mode.FF]))  # big FF-heavy sequences first
     parts: dict[str, list[Partition]] = {ts.key: [] for ts in tss}
-    if workers > 1:
-        with mp.get_context("fork").Pool(workers, _init_worker, (model, cfg, N)) as pool:
-            for key, part in pool.imap_unordered(_work, tasks):
+    with _progress(len(tasks), "mp-QP partitions") as advance:
+        if workers > 1:
+            with mp.get_context("fork").Pool(workers, _init_worker, (model, cfg, N)) as pool:
+                for key, part in pool.imap_unordered(_work, tasks):
+                    parts[key].append(part)
+                    _log_part(key, part, t0)
+                    advance()
+        else:
+            _init_worker(model, cfg, N)
+            for t in tasks:
+                key, part = _work(t)
                 parts[key].append(part)
                 _log_part(key, part, t0)
-    else:
-        _init_worker(model, cfg, N)
-        for t in tasks:
-            key, part = _work(t)
-            parts[key].append(part)
-            _log_part(key, part, t0)
+                advance()
     tables = {}
     for ts in tss:
         ps = sorted(parts[ts.key], key=lambda p: p.seq_index)
@@ -246,25 +252,10 @@ def _index_and_write(
     t0 = time.perf_counter()
     index: dict[str, Any] = {}
     arrays: dict[str, np.ndarray] = {}
-    for key, tab in tables.items():
-        t1 = time.perf_counter()
-        tr = tab.index(workers)
-        name = key.replace("/", "_")
-        for f in _FIELDS:
-            arrays[f"{name}/{f}"] = _pack(f, np.asarray(getattr(tab, f)))
-        for f in _TREE_FIELDS:
-            arrays[f"{name}/tree_{f}"] = np.asarray(getattr(tr, f))
-        entries = np.diff(tr.leaf_ptr)
-        index[key] = {
-            "nodes": int(tr.plane.shape[0]),
-            "leaves": int(entries.size),
-            "leaf_entries": int(tr.leaf_ids.size),
-            "leaf_entries_max": int(entries.max()) if entries.size else 0,
-            "depth_max": int(tr.depth().max()) if entries.size else 0,
-            "box_fallback_regions": tr.n_box_fallback,
-            "seconds": time.perf_counter() - t1,
-        }
-        log.info("%s: search trees %s", key, index[key])
+    with _progress(len(tables), "search trees") as advance:
+        for key, tab in tables.items():
+            _index_one(key, tab, workers, arrays, index)
+            advance()
     buf = io.BytesIO()
     np.savez(buf, **arrays)  # type: ignore[arg-type]
     # zstd at level 19 keeps the float64 tables 28 % smaller than savez_compressed's zlib
@@ -276,6 +267,30 @@ def _index_and_write(
     header["build"]["file_bytes"] = len(data)
     header["index"] = {"command": command, "seconds": time.perf_counter() - t0, "tables": index}
     header_path(out).write_text(json.dumps(header, indent=1, default=float) + "\n")
+
+
+def _index_one(
+    key: str, tab: Table, workers: int, arrays: dict[str, np.ndarray], index: dict[str, Any]
+) -> None:
+    """One table's search trees (built when missing) and its arrays in file form, into ``arrays``."""
+    t1 = time.perf_counter()
+    tr = tab.index(workers)
+    name = key.replace("/", "_")
+    for f in _FIELDS:
+        arrays[f"{name}/{f}"] = _pack(f, np.asarray(getattr(tab, f)))
+    for f in _TREE_FIELDS:
+        arrays[f"{name}/tree_{f}"] = np.asarray(getattr(tr, f))
+    entries = np.diff(tr.leaf_ptr)
+    index[key] = {
+        "nodes": int(tr.plane.shape[0]),
+        "leaves": int(entries.size),
+        "leaf_entries": int(tr.leaf_ids.size),
+        "leaf_entries_max": int(entries.max()) if entries.size else 0,
+        "depth_max": int(tr.depth().max()) if entries.size else 0,
+        "box_fallback_regions": tr.n_box_fallback,
+        "seconds": time.perf_counter() - t1,
+    }
+    log.info("%s: search trees %s", key, index[key])
 
 
 def index_tables(path: str | Path, workers: int = 2, command: str = "") -> dict[str, Any]:
@@ -292,6 +307,21 @@ def index_tables(path: str | Path, workers: int = 2, command: str = "") -> dict[
         t.trees = None
     _index_and_write(path, tables, header, workers, command)
     return header
+
+
+@contextlib.contextmanager
+def _progress(total: int, what: str) -> Iterator[Callable[[], None]]:
+    """A rich progress bar on a terminal (stderr); elsewhere the log lines are the progress."""
+    if not sys.stderr.isatty():
+        yield lambda: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn(what), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), transient=False
+    ) as bar:
+        task = bar.add_task(what, total=total)
+        yield lambda: bar.advance(task)
 
 
 def _log_part(key: str, part: Partition, t0: float) -> None:
@@ -439,6 +469,18 @@ def build_main(argv: list[str] | None = None) -> int:
         subsystems=tuple(args.subsystems.split(",")),
     )
     summary = {k: sum(v["regions"]) for k, v in header["tables"].items()}
+    # a partition its budget cut off is said so, with what would finish it (the controller then solves
+    # that one sequence online where it has no region: n_partial_online)
+    incomplete = [
+        f"{k} {seq}: {st.get('regions', 0):.0f} regions, {st.get('holes_last_round', 0):.0f} uncovered of "
+        f"{args.n_check} samples in the last round after {st.get('cpu_seconds', 0):.0f} s CPU "
+        f"(--max-seconds {args.max_seconds:g}; a larger --max-seconds finishes it)"
+        for k, v in header["tables"].items()
+        for seq, st in zip(v["sequences"], v["stats"], strict=True)
+        if st.get("complete", 1.0) < 0.5
+    ]
+    for line in incomplete:
+        log.warning("incomplete partition: %s", line)
     sys.stdout.write(
         json.dumps(
             {
@@ -446,6 +488,7 @@ def build_main(argv: list[str] | None = None) -> int:
                 "seconds": header["build"]["seconds"],
                 "bytes": header["build"]["file_bytes"],
                 "regions": summary,
+                "incomplete": incomplete,
             }
         )
         + "\n"
