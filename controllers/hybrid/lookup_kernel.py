@@ -190,7 +190,7 @@ def evaluate(
     J_min = np.inf
     u_opt = u_prev
     best = -1
-    nl = 2 + d + d * d
+    nl = 2 + 2 * d + d * d  # law row: G0, g, F0 (d), f (d), Q (d*d)
     ns = 1 + t + t * t
     for h in range(nh):
         r = hits[h]
