@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from controllers.hybrid.export_c import c_compiler
 
@@ -48,12 +49,19 @@ def c_controller() -> Path:
 
 def _run(scenario: str, controller: str, out: Path) -> dict[str, dict[str, float]]:
     res = out / "result.json"
+    # the shipped scenario, given time to start: hybrid-explicit loads 21 MB of tables and builds its QPs,
+    # which took up to ~3 min on the loaded 2-core machine (the startup deadline is not what this tests)
+    sc = yaml.safe_load((ROOT / scenario).read_text())
+    sc.setdefault("clock", {})["startup_timeout_s"] = 600
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / Path(scenario).name
+    path.write_text(yaml.safe_dump(sc))
     p = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "run", str(ROOT / scenario), "-q", "--out", str(out)]
+        [sys.executable, "-m", "hil.cli", "run", str(path), "-q", "--out", str(out)]
         + ["--controller", controller, "--result-json", str(res)],
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=900,
         cwd=ROOT,
     )
     assert p.returncode in (0, 1), p.stdout + p.stderr
@@ -63,7 +71,7 @@ def _run(scenario: str, controller: str, out: Path) -> dict[str, dict[str, float
     return {"rc": p.returncode, "failed": failed, "checks": checks}  # type: ignore[dict-item]
 
 
-@pytest.mark.timeout(1500)
+@pytest.mark.timeout(2400)
 @pytest.mark.parametrize("scenario", ["scenarios/dock_wall.yaml", "scenarios/dock_position_loss.yaml"])
 def test_c_controller_docks_like_hybrid_explicit(c_controller: Path, scenario: str, tmp_path: Path) -> None:
     c = _run(scenario, f"{c_controller} --mavlink {{mavlink_url}} --config {{config}}", tmp_path / "c")
