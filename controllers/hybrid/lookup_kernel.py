@@ -265,7 +265,7 @@ def pack(
     max_leaf = int(np.diff(leaf_ptr).max()) if leaf_ptr.size > 1 else 0
     farr = {
         "Zv": Zv, "Tt": T.T, "v_c": v_c, "Hc": Hc, "Kc": Kc, "law": law, "seq": seq,
-        "plane": np.asarray(trees.plane, dtype=float), "screen": screen,  # type: ignore[attr-defined]
+        "plane": trees.plane, "screen": screen,  # type: ignore[attr-defined]
     }  # fmt: skip
     iarr = {
         "ptr": ptr, "part": part, "roots": trees.roots, "child": trees.child,  # type: ignore[attr-defined]
