@@ -16,6 +16,9 @@ import numpy as np
 
 from faults.spec import FAULT_CHECKS
 from hil import scenario as sc
+from hil.clock import LatencyP99, MaxStepLateness
+
+__all__ = ["BOUNDS", "CheckResult", "Trace", "Verdict", "evaluate", "not_evaluated", "verdict"]
 
 
 @dataclass
@@ -36,6 +39,10 @@ class Trace:
     ink: list[np.ndarray] = field(default_factory=list)  # pen tip (world) at samples with front-pad contact
     ink_t: list[float] = field(default_factory=list)
     deadline_misses: int = 0
+    # the link's timing per tick (hil.runner): wall s; utilisation of the serial byte budget (0..1)
+    answer_latency_s: list[float] = field(default_factory=list)
+    step_lateness_s: list[float] = field(default_factory=list)
+    link_utilisation: list[float] = field(default_factory=list)
     faults: Any = None  # faults.engine.FaultEvidence when the run has a fault engine
     path: np.ndarray | None = None  # the mission's in-contact reference path (K x 3, world)
     path_t0: float | None = None  # sim time (s) at which the path starts
@@ -61,7 +68,10 @@ class Trace:
 
 @dataclass(frozen=True)
 class CheckResult:
-    """One check's outcome: measured value and bound in ``unit``; ``passed``; a one-line detail."""
+    """One check's outcome: measured value and bound in ``unit``; ``passed``; a one-line detail.
+
+    ``evaluated`` is False when the run gave the check nothing to measure (it died at t = 0 or before its
+    loop started): the bound is kept, ``measured`` is NaN and the check does not pass."""
 
     name: str
     measured: float
@@ -69,6 +79,7 @@ class CheckResult:
     passed: bool
     unit: str = ""
     detail: str = ""
+    evaluated: bool = True
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -89,6 +100,40 @@ class Verdict:
     @property
     def exit_code(self) -> int:
         return 0 if self.passed else 1
+
+
+#: check config type -> (the key holding its bound, unit); what a check shows when it cannot be evaluated
+BOUNDS: dict[type, tuple[str, str]] = {
+    sc.FinalPosition: ("tol_m", "m"),
+    sc.MaxTilt: ("bound_deg", "deg"),
+    sc.DeadlineMisses: ("max", "ticks"),
+    sc.ContactEstablished: ("before_s", "s"),
+    sc.ContactSpeed: ("max_m_s", "m/s"),
+    sc.DockedFor: ("min_s", "s"),
+    sc.NoRebound: ("max_gap_m", "m"),
+    sc.MinForceInContact: ("bound_n", "N"),
+    sc.MaxPitchInContact: ("bound_rad", "rad"),
+    sc.PositionRmse: ("bound_m", "m"),
+    sc.ForceRmse: ("bound_n", "N"),
+    sc.ContactFraction: ("min", ""),
+    sc.TrackingRmse: ("bound_m", "m"),
+    sc.InkRmse: ("bound_m", "m"),
+    sc.NoPenetration: ("bound_m", "m"),
+    sc.Rebounded: ("min_gap_m", "m"),
+    sc.Corridor: ("bound_m", "m"),
+}
+MIN_SAMPLES = 2  # a trace with fewer samples (a run that ended at t = 0) measures nothing
+
+
+def not_evaluated(c: Any, why: str) -> CheckResult:
+    """The result of check config ``c`` when nothing could be measured: its bound and unit, not a pass."""
+    key, unit = BOUNDS.get(type(c), ("", ""))
+    for k in ("bound_m", "max", "within_s", "max_age_s") if not key else ():
+        if hasattr(c, k):  # fault and CAN checks (faults.spec, hil.links.can_route)
+            key, unit = k, {"bound_m": "m", "within_s": "s", "max_age_s": "s"}.get(k, "")
+            break
+    bound = float(getattr(c, key)) if key else math.nan
+    return CheckResult(c.name or c.type, math.nan, bound, False, unit, f"not evaluated: {why}", False)
 
 
 def _contact(a: dict[str, np.ndarray]) -> np.ndarray:
@@ -307,13 +352,27 @@ def _corridor(c: sc.Corridor, a: dict[str, np.ndarray]) -> CheckResult:
     )
 
 
+def _timing(c: LatencyP99 | MaxStepLateness, trace: Trace) -> CheckResult:
+    """latency_p99 / max_step_lateness on the run's wall-clock timing (ms); no samples is a failure."""
+    if isinstance(c, LatencyP99):
+        values, what = trace.answer_latency_s, "answer latency p99"
+    else:
+        values, what = trace.step_lateness_s, "largest plant-step lateness (real time only)"
+    if not values:
+        return _result(c.name or c.type, math.nan, c.max_ms, False, "ms", f"no samples of {what}")
+    v = np.asarray(values) * 1e3
+    m = float(np.percentile(v, 99)) if isinstance(c, LatencyP99) else float(v.max())
+    return _result(c.name or c.type, m, c.max_ms, m <= c.max_ms, "ms", f"{what} over {v.size} ticks")
+
+
 def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[CheckResult]:
     """Run every configured check on ``trace``."""
     if trace.faults is not None:  # a run with faults always checks that they took effect
         checks = trace.faults.with_implicit_checks(checks)
     a = trace.arrays()
-    if not len(a["t"]):
-        return [_result(c.name or c.type, math.nan, math.nan, False, "", "no samples") for c in checks]
+    if len(a["t"]) < MIN_SAMPLES:
+        why = "the run ended before sim time advanced" if len(a["t"]) else "the run never started its loop"
+        return [not_evaluated(c, why) for c in checks]
     table: dict[type, Callable[[Any, dict[str, np.ndarray]], CheckResult]] = {
         sc.MaxTilt: _max_tilt,
         sc.ContactEstablished: _contact_established,
@@ -340,8 +399,10 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
         elif isinstance(c, sc.DeadlineMisses):
             m = trace.deadline_misses
             out.append(_result(c.name or "deadline_misses", m, c.max, m <= c.max, "ticks"))
+        elif isinstance(c, LatencyP99 | MaxStepLateness):
+            out.append(_timing(c, trace))
         elif isinstance(c, FAULT_CHECKS):
-            from faults.checks import evaluate_fault_check  # faults.checks imports this module
+            from hil.fault_checks import evaluate_fault_check  # hil.fault_checks imports this module
 
             out.append(evaluate_fault_check(c, trace))
         elif type(c) in trace.extra_checks:
@@ -358,6 +419,8 @@ def verdict(results: list[CheckResult], run_error: str | None) -> Verdict:
     if run_error:
         return Verdict(False, run_error, results)
     for r in results:
+        if not r.evaluated:
+            return Verdict(False, f"check {r.name} {r.detail}", results)
         if not r.passed:
             return Verdict(
                 False,

@@ -1,4 +1,5 @@
-"""``hil bench``: controller solve times (``controller``) and one scenario's speed (``run``), as JSON."""
+"""``hil bench``: controller solve times (``controller``), one scenario's speed (``run``), scenario mutants
+(``mutants``: tracebacks, hangs, false PASSes of hostile scenario variations), as JSON."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
@@ -15,17 +17,26 @@ __all__ = ["register"]
 def cmd_bench(args: argparse.Namespace, console: Console) -> int:
     """Run the chosen benchmark and print its figures (``--json``: plain JSON on stdout)."""
     if args.what == "controller":
-        from controllers.hybrid.bench import bench_online
+        # in the controller's own process: the harness never imports controllers (tests/test_imports.py)
+        import subprocess
 
-        result = bench_online(args.states, args.seed)
-        if args.verify:
-            from controllers.hybrid.bench_explicit import verify_explicit
+        argv = ["--states", str(args.states), "--seed", str(args.seed), "--verify", str(args.verify)]
+        argv += (["--c"] if args.c else []) + (["--float32"] if args.float32 else [])
+        done = subprocess.run(
+            [sys.executable, "-m", "controllers.hybrid.bench", *argv], stdout=subprocess.PIPE, text=True
+        )
+        if done.returncode != 0:
+            return 1
+        result = json.loads(done.stdout)
+    elif args.what == "mutants":
+        from hil.mutants import bench_mutants
 
-            result["verify"] = verify_explicit(args.verify, args.seed)
-        if args.c:
-            from controllers.hybrid.bench_c import bench_c
-
-            result["c"] = bench_c(args.states, args.verify, args.seed, args.float32)
+        paths = sorted(Path(args.scenarios).glob("*.yaml"))
+        result = bench_mutants(paths, args.n, args.seed, args.run, args.run_s, Path(args.out) / "mutants")
+        t = result["total"]
+        bad = t["tracebacks"] + t["hangs"] + t["multi_line_errors"] + t["run_errors"] + t["false_passes"]
+        _emit(args, console, result)
+        return 1 if bad else 0
     else:
         from hil.runner import run
         from hil.scenario import load_scenario
@@ -42,17 +53,23 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             "loop_wall_s": res.loop_wall_s,
             "realtime_factor": res.realtime_factor,
         }
+    _emit(args, console, result)
+    return 0
+
+
+def _emit(args: argparse.Namespace, console: Console, result: dict[str, Any]) -> None:
     if args.json:
         sys.stdout.write(json.dumps(result, indent=2) + "\n")
     else:
         console.print_json(json.dumps(result))
-    return 0
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
-    b = sub.add_parser("bench", help="benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)")
-    b.add_argument("what", choices=("controller", "run"))
+    b = sub.add_parser(
+        "bench", help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants'"
+    )
+    b.add_argument("what", choices=("controller", "run", "mutants"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
@@ -61,5 +78,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
     b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
     b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
+    b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
+    b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
+    b.add_argument("--run", type=int, default=20, help="mutants: how many that load are also run")
+    b.add_argument("--run-s", type=float, default=1.0, help="mutants: sim seconds of each run")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
