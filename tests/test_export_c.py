@@ -1,6 +1,6 @@
 """The explicit law exported as C (``hil-controller export-c``): compiled with the system C compiler, it
 agrees with the Python kernel on the 10,000 --verify states per subsystem (same status, same region,
-inputs within 1e-9 in double; the float32 storage within its stated bound); a table whose problem
+inputs within 1e-9 in double, measured bit-identical; the float32 storage within its stated bound); a table whose problem
 fingerprint does not match the model is refused with one line, as the Python loader refuses it."""
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from controllers.hybrid.tables import default_table_path, header_path
 
 NO_CC = c_compiler() is None
 N_VERIFY = 10_000
-# --float32 (float storage, double arithmetic): measured on the shipped tables (docs/explicit-law.md)
-FLOAT32_MAX_DU = 1e-4  # rad (lon/lat) or N (alt)
-FLOAT32_MIN_SAME_REGION = 0.99
+# --float32 (float storage, double arithmetic), measured on the shipped tables (docs/explicit-law.md):
+# the same region on all 30,550 states, |du| <= 2.9e-7 rad (lon), 9.8e-8 rad (lat), 2.7e-7 N (alt)
+FLOAT32_MAX_DU = 1e-6  # rad (lon/lat) or N (alt)
 
 
 @pytest.mark.skipif(NO_CC, reason="no C compiler ($CC, cc, gcc or clang) on PATH")
@@ -30,7 +30,9 @@ def test_c_library_agrees_with_python_kernel() -> None:
     res = compare_c(N_VERIFY, seed=0)
     for sub in ("lon", "lat", "alt"):
         r = res[sub]
-        assert r["answered"] == N_VERIFY, r  # as many answered states as --verify compares
+        # the --verify draw (verify_explicit's: N + N/20 + 50 feasible states); lon's table answers 9,131 of
+        # its 10,550 (the truncated lon/FF FF^10 partition; hybrid-explicit solves those online)
+        assert r["cases"] >= N_VERIFY and r["answered"] >= 0.85 * N_VERIFY, r
         assert r["same_status"] == r["cases"], r  # also where the table cannot answer
         assert r["same_region"] == r["cases"], r
         assert r["max_du"] <= 1e-9, r
@@ -43,8 +45,8 @@ def test_c_library_float32_within_stated_bound() -> None:
     res = compare_c(N_VERIFY, seed=0, float32=True)
     for sub in ("lon", "lat", "alt"):
         r = res[sub]
-        assert r["same_region"] >= FLOAT32_MIN_SAME_REGION * r["cases"], r
-        assert r["p99_du"] <= FLOAT32_MAX_DU, r
+        assert r["same_region"] == r["cases"], r
+        assert r["max_du"] <= FLOAT32_MAX_DU, r
 
 
 @pytest.mark.timeout(300)
