@@ -154,12 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--states", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verify", type=int, default=0)
+    p.add_argument("--c", action="store_true", help="the exported C library: times and agreement")
+    p.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
     args = p.parse_args(argv)
     result = bench_online(args.states, args.seed)
     if args.verify:
         from controllers.hybrid.bench_explicit import verify_explicit
 
         result["verify"] = verify_explicit(args.verify, args.seed)
+    if args.c:
+        from controllers.hybrid.bench_c import bench_c
+
+        result["c"] = bench_c(args.states, args.verify, args.seed, args.float32)
     sys.stdout.write(json.dumps(result) + "\n")
     return 0
 

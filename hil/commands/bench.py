@@ -21,6 +21,7 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         import subprocess
 
         argv = ["--states", str(args.states), "--seed", str(args.seed), "--verify", str(args.verify)]
+        argv += (["--c"] if args.c else []) + (["--float32"] if args.float32 else [])
         done = subprocess.run(
             [sys.executable, "-m", "controllers.hybrid.bench", *argv], stdout=subprocess.PIPE, text=True
         )
@@ -88,6 +89,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
+    b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
     b.add_argument("--repeat", type=int, default=5, help="run: repeats for the median real-time factor")
     b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
     b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
