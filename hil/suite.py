@@ -1,16 +1,12 @@
 """A suite of scenario runs: results as data, parallel runs in separate processes, JUnit XML.
 
-Each run of a suite owns its ports (bound to port 0 per run) and its recording, so ``--jobs N`` simply
-runs N ``hil run`` processes side by side and collects their result files.
+Each run of a suite owns its ports (bound to port 0 per run) and its recording, so ``--jobs N`` runs
+them side by side on N warm worker processes (``hil.workers``), which pay the harness's imports once.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import tempfile
-import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -18,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.runner import RunResult
+from hil.scenario import Scenario
 
 
 @dataclass
@@ -57,49 +54,28 @@ def write_results(entries: list[SuiteEntry], path: Path) -> None:
 
 
 def run_parallel(
-    paths: list[Path],
+    scenarios: list[tuple[Path, Scenario]],
     jobs: int,
-    extra_args: list[str],
+    out_dir: Path,
+    *,
+    seed: int | None = None,
+    clock_mode: str | None = None,
+    controller: str | None = None,
     on_done: Callable[[SuiteEntry], None] | None = None,
 ) -> list[SuiteEntry]:
-    """Run each scenario in its own ``hil run`` process, ``jobs`` at a time; results in input order."""
-    with tempfile.TemporaryDirectory(prefix="hil-suite-") as tmp:
-        pending = list(enumerate(paths))
-        running: dict[int, tuple[subprocess.Popen[bytes], Path, Path]] = {}
-        done: dict[int, SuiteEntry] = {}
-        while pending or running:
-            while pending and len(running) < jobs:
-                i, p = pending.pop(0)
-                out = Path(tmp) / f"{i}.json"
-                argv = [
-                    sys.executable,
-                    "-m",
-                    "hil.cli",
-                    "run",
-                    str(p),
-                    "-q",
-                    "--result-json",
-                    str(out),
-                    *extra_args,
-                ]
-                proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-                running[i] = (proc, p, out)
-            for i, (proc, p, out) in list(running.items()):
-                code = proc.poll()
-                if code is None:
-                    continue
-                del running[i]
-                err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
-                if out.exists():
-                    entry = SuiteEntry(**json.loads(out.read_text())[0])
-                else:
-                    last = err.splitlines()[-1] if err else f"hil run exited {code}"
-                    entry = SuiteEntry(str(p), p.stem, code if code in (1, 2) else 1, False, last)
-                done[i] = entry
-                if on_done is not None:
-                    on_done(entry)
-            time.sleep(0.05)
-    return [done[i] for i in range(len(paths))]
+    """Run each validated scenario on ``jobs`` warm worker processes (:mod:`hil.workers`); results in
+    input order. Each run is :func:`hil.runner.run` with its own ports, controller and recording, so
+    verdicts and measured values are those of ``hil run FILE``, seed for seed."""
+    from hil.workers import Job, WorkerPool
+
+    batch = [Job(sc, out_dir, path, seed, controller, clock_mode) for path, sc in scenarios]
+    done: dict[int, SuiteEntry] = {}
+    with WorkerPool(min(jobs, len(batch)) or 1) as pool:
+        for i, entry in pool.imap_unordered(batch):
+            done[i] = entry
+            if on_done is not None:
+                on_done(entry)
+    return [done[i] for i in range(len(batch))]
 
 
 def write_junit(entries: list[SuiteEntry], path: Path, suite_name: str = "aerial-hil") -> None:

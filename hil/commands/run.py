@@ -88,14 +88,6 @@ def _announce_gcs(info: StartInfo) -> None:
         sys.stdout.flush()
 
 
-def _passthrough(args: argparse.Namespace) -> list[str]:
-    out = ["--out", args.out]
-    for flag, value in (("--seed", args.seed), ("--clock", args.clock), ("--controller", args.controller)):
-        if value is not None:
-            out += [flag, str(value)]
-    return out
-
-
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
     """Validate every scenario file first, then run them; the exit code is the worst verdict's."""
     paths: list[Path] = []
@@ -108,12 +100,24 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     wall0 = time.monotonic()
     entries: list[SuiteEntry] = []
     if args.jobs > 1 and len(scenarios) > 1:
+        from hil.progress import RunProgress
 
-        def done(e: SuiteEntry) -> None:
-            mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
-            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
+        with RunProgress(console, len(scenarios), "suite", quiet=args.quiet) as prog:
 
-        entries = run_parallel(paths, args.jobs, _passthrough(args), done)
+            def done(e: SuiteEntry) -> None:
+                mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
+                console.print(f"{mark} {e.scenario}: {e.reason} (RTF {e.realtime_factor:.1f}x)")
+                prog.advance(e.passed, e.scenario)
+
+            entries = run_parallel(
+                scenarios,
+                args.jobs,
+                Path(args.out),
+                seed=args.seed,
+                clock_mode=args.clock,
+                controller=args.controller,
+                on_done=done,
+            )
     else:
         for path, sc in scenarios:
             res = _run_one(args, console, path, sc)
@@ -158,7 +162,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
-        "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
+        "--jobs", "-j", type=int, default=1, help="run N scenarios at once on N warm worker processes"
     )
     r.add_argument(
         "--gcs-port",

@@ -1,0 +1,203 @@
+"""Warm worker processes: import the harness once, then run scenario after scenario.
+
+A fresh ``hil run`` pays the interpreter and the harness's imports (MuJoCo, protobuf, pymavlink) before its
+first tick; a suite or a campaign of short runs spends most of its wall time there. :class:`WorkerPool`
+keeps ``jobs`` long-lived processes, forked from a forkserver that has imported :mod:`hil.runner` once,
+and hands each one :class:`Job` at a time over its own pipe. Each run is still :func:`hil.runner.run` in a
+process of its own, with its own ports and controller process, so results are the same as ``hil run``'s,
+seed for seed.
+
+A worker that dies mid-run (SIGKILL, a segfault in a native library) is reported as that run's error
+outcome and replaced; the pool never waits on a process that is gone. SIGINT/SIGTERM in the parent end
+the pool: idle workers exit, a worker in a run finishes its recording (the runner's own signal handling)
+and is then stopped.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import multiprocessing.connection as mpc
+import signal
+import time
+import traceback
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from multiprocessing.process import BaseProcess
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any
+
+from hil.scenario import Scenario
+from hil.suite import SuiteEntry
+
+__all__ = ["Job", "WorkerPool", "execute"]
+
+_PRELOAD = ["hil.runner", "hil.suite", "hil.workers"]
+_STOP_TIMEOUT_S = 10.0  # a worker in a run gets this long to finish its recording after SIGTERM
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run: a validated scenario and the ``hil run`` options that apply to it.
+
+    ``scenario_path`` is attached to the recording and anchors a relative ``controller_model``;
+    ``seed``, ``controller``, ``clock_mode`` override the scenario's as ``--seed`` etc. do.
+    """
+
+    scenario: Scenario
+    out_dir: Path
+    scenario_path: Path | None = None
+    seed: int | None = None
+    controller: str | list[str] | None = None
+    clock_mode: str | None = None
+
+    @property
+    def label(self) -> str:
+        return str(self.scenario_path) if self.scenario_path is not None else self.scenario.name
+
+
+def execute(job: Job) -> SuiteEntry:
+    """Run ``job`` in this process and return its outcome; bad input is exit 2, never an exception."""
+    from hil.errors import InputError
+    from hil.runner import run
+
+    try:
+        res = run(
+            job.scenario,
+            job.out_dir,
+            seed=job.seed,
+            controller=job.controller,
+            clock_mode=job.clock_mode,
+            scenario_path=job.scenario_path,
+        )
+    except InputError as exc:
+        return SuiteEntry(job.label, job.scenario.name, 2, False, str(exc))
+    return SuiteEntry.from_result(Path(job.label), res)
+
+
+def _serve(conn: mpc.Connection) -> None:
+    """A worker's loop: receive (id, Job), send (id, SuiteEntry); exit when the parent hangs up."""
+    # Ctrl-C in a terminal reaches every process of the group. Between runs the parent decides; during a
+    # run the runner installs its own handler, which finishes the recording and returns "interrupted".
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    while True:
+        try:
+            job_id, job = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):
+            return
+        try:
+            out = execute(job)
+        except Exception as exc:  # a harness bug must not take the pool down; the run reports it
+            last = traceback.format_exception_only(exc)[-1].strip()
+            out = SuiteEntry(job.label, job.scenario.name, 1, False, f"run error: {last}")
+        try:
+            conn.send((job_id, out))
+        except (BrokenPipeError, OSError):
+            return
+
+
+@dataclass
+class _Worker:
+    proc: BaseProcess
+    conn: mpc.Connection
+    job: tuple[int, Job] | None = None
+
+
+class WorkerPool:
+    """``jobs`` warm worker processes; :meth:`imap_unordered` runs jobs and yields outcomes as they finish.
+
+    Use as a context manager: leaving it (normally, on an exception or a signal) stops every worker.
+    """
+
+    def __init__(self, jobs: int) -> None:
+        if jobs < 1:
+            raise ValueError(f"jobs must be >= 1 (got {jobs})")
+        self.jobs = jobs
+        self._ctx = multiprocessing.get_context("forkserver")
+        self._ctx.set_forkserver_preload(_PRELOAD)
+        self._workers: list[_Worker] = []
+        self._old_term: Any = None
+        self.replaced = 0  # workers that died and were replaced
+
+    def __enter__(self) -> WorkerPool:
+        try:
+            self._old_term = signal.signal(signal.SIGTERM, _term_as_interrupt)
+        except ValueError:  # not the main thread: the caller handles signals
+            self._old_term = None
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+        if self._old_term is not None:
+            signal.signal(signal.SIGTERM, self._old_term)
+
+    def _spawn(self) -> _Worker:
+        parent, child = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=_serve, args=(child,), name="hil-worker", daemon=False)
+        proc.start()
+        child.close()
+        return _Worker(proc, parent)
+
+    def imap_unordered(self, jobs: Iterable[Job]) -> Iterator[tuple[int, SuiteEntry]]:
+        """Run every job; yield (index in ``jobs``, outcome) as each finishes, in completion order."""
+        pending = list(enumerate(jobs))
+        pending.reverse()  # pop() from the end keeps the input order of dispatch
+        while len(self._workers) < min(self.jobs, len(pending)):
+            self._workers.append(self._spawn())
+        busy = 0
+        while pending or busy:
+            for w in self._workers:
+                if w.job is None and pending:
+                    w.job = pending.pop()
+                    w.conn.send(w.job)
+                    busy += 1
+            waitables: list[Any] = []
+            for w in self._workers:
+                if w.job is not None:
+                    waitables += [w.conn, w.proc.sentinel]
+            ready = set(mpc.wait(waitables))
+            for i, w in enumerate(self._workers):
+                if w.job is None or not (w.conn in ready or w.proc.sentinel in ready):
+                    continue
+                job_id, job = w.job
+                out: SuiteEntry | None = None
+                if w.conn in ready:
+                    try:
+                        got_id, out = w.conn.recv()
+                        assert got_id == job_id
+                    except (EOFError, OSError):
+                        out = None
+                w.job = None
+                busy -= 1
+                if out is None:  # the process is gone: report the run, put a fresh worker in its place
+                    w.proc.join(timeout=5)
+                    code = w.proc.exitcode
+                    how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+                    out = SuiteEntry(
+                        job.label, job.scenario.name, 1, False, f"worker died ({how}) during the run"
+                    )
+                    w.conn.close()
+                    self._workers[i] = self._spawn()
+                    self.replaced += 1
+                yield job_id, out
+
+    def close(self) -> None:
+        """Stop every worker: idle ones exit on the closed pipe, busy ones get SIGTERM, then SIGKILL."""
+        for w in self._workers:
+            if w.job is not None and w.proc.is_alive():
+                w.proc.terminate()
+            w.conn.close()
+        deadline = time.monotonic() + _STOP_TIMEOUT_S
+        for w in self._workers:
+            w.proc.join(timeout=max(0.1, deadline - time.monotonic()))
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(timeout=5)
+        self._workers = []
+
+
+def _term_as_interrupt(signum: int, _frame: FrameType | None) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
