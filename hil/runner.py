@@ -183,8 +183,12 @@ class Runner:
         on_start: Callable[[StartInfo], None] | None = None,
         gcs_port: int | None = None,
         gcs_wait_s: float | None = None,
+        spawn: Callable[..., Any] | None = None,
     ) -> None:
         self.sc = scenario
+        # Starts the controller: subprocess.Popen's signature and a Popen-like result (hil.workers hands
+        # in its warm controller zygote here).
+        self.spawn: Callable[..., Any] = spawn or subprocess.Popen
         self.seed = scenario.seed if seed is None else seed
         self.mode = clock_mode or scenario.clock.mode
         self.lockstep = self.mode == "lockstep"
@@ -548,7 +552,7 @@ class Runner:
         try:
             with open(log_path, "wb") as logf:
                 env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
-                self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
+                self.proc = self.spawn(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
                 rec.add_metadata(
                     "run",
                     {

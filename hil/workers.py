@@ -7,6 +7,11 @@ and hands each one :class:`Job` at a time over its own pipe. Each run is still :
 process of its own, with its own ports and controller process, so results are the same as ``hil run``'s,
 seed for seed.
 
+Each worker also keeps a controller zygote (:mod:`controllers.zygote`, started as a command: hil does not
+import controllers) that has imported the node and built the law once; a built-in controller is forked
+from it instead of starting ``python -m controllers.node``. The controller is still its own process,
+re-parented to the worker (a child subreaper), and runs the node's ``main`` with the same arguments.
+
 A worker that dies mid-run (SIGKILL, a segfault in a native library) is reported as that run's error
 outcome and replaced; the pool never waits on a process that is gone. SIGINT/SIGTERM in the parent end
 the pool: idle workers exit, a worker in a run finishes its recording (the runner's own signal handling)
@@ -15,9 +20,15 @@ and is then stopped.
 
 from __future__ import annotations
 
+import ctypes
+import json
 import multiprocessing
 import multiprocessing.connection as mpc
+import os
 import signal
+import socket
+import subprocess
+import sys
 import time
 import traceback
 from collections.abc import Iterable, Iterator
@@ -30,7 +41,7 @@ from typing import Any
 from hil.scenario import Scenario
 from hil.suite import SuiteEntry
 
-__all__ = ["Job", "WorkerPool", "execute"]
+__all__ = ["ControllerZygote", "ForkedController", "Job", "WorkerPool", "execute"]
 
 _PRELOAD = ["hil.runner", "hil.suite", "hil.workers"]
 _STOP_TIMEOUT_S = 10.0  # a worker in a run gets this long to finish its recording after SIGTERM
@@ -56,7 +67,114 @@ class Job:
         return str(self.scenario_path) if self.scenario_path is not None else self.scenario.name
 
 
-def execute(job: Job) -> SuiteEntry:
+class ForkedController:
+    """A controller forked by the zygote and re-parented to this process: the part of Popen the runner
+    uses (pid, poll, wait, send_signal, terminate, kill, returncode)."""
+
+    def __init__(self, pid: int, args: list[str]) -> None:
+        self.pid = pid
+        self.args = args
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # not re-parented to us (cannot happen with the subreaper set)
+                try:
+                    os.kill(self.pid, 0)
+                except ProcessLookupError:
+                    self.returncode = -1
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        limit = None if timeout is None else time.monotonic() + timeout
+        while (code := self.poll()) is None:
+            if limit is not None and time.monotonic() > limit:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+            time.sleep(0.01)
+        return code
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _become_subreaper() -> bool:
+    """PR_SET_CHILD_SUBREAPER: orphaned descendants (the zygote's controllers) become our children."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return bool(libc.prctl(36, 1, 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False
+
+
+class ControllerZygote:
+    """``python -m controllers.zygote`` beside this worker; :meth:`spawn` is the runner's ``spawn``.
+
+    A command that is not this interpreter's ``-m controllers.node`` (or a zygote that is gone) falls back
+    to :class:`subprocess.Popen`, so every controller the runner accepts still runs.
+    """
+
+    REPLY_TIMEOUT_S = 600.0  # the first request builds the law in the zygote (tens of s under load)
+
+    def __init__(self) -> None:
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self.sock = ours
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "controllers.zygote", str(theirs.fileno())],
+            pass_fds=[theirs.fileno()],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+        )
+        theirs.close()
+        self._ready = False
+        self.broken = ""
+
+    def _recv(self) -> dict[str, Any]:
+        self.sock.settimeout(self.REPLY_TIMEOUT_S)
+        data = self.sock.recv(1 << 16)
+        if not data:
+            raise OSError("controller zygote closed its socket")
+        return dict(json.loads(data))
+
+    def spawn(self, argv: list[str], *, stdout: Any, stderr: Any, env: dict[str, str]) -> Any:
+        if self.broken or argv[:3] != [sys.executable, "-m", "controllers.node"]:
+            return subprocess.Popen(argv, stdout=stdout, stderr=stderr, env=env)
+        try:
+            if not self._ready:
+                self._recv()
+                self._ready = True
+            req = {"args": argv[3:], "env": env, "cwd": os.getcwd()}
+            socket.send_fds(self.sock, [json.dumps(req).encode()], [stdout.fileno()])
+            answer = self._recv()
+        except (OSError, ValueError) as exc:
+            self.broken = str(exc)
+            return subprocess.Popen(argv, stdout=stdout, stderr=stderr, env=env)
+        if "pid" not in answer:
+            self.broken = str(answer.get("error", answer))
+            return subprocess.Popen(argv, stdout=stdout, stderr=stderr, env=env)
+        return ForkedController(int(answer["pid"]), argv)
+
+    def close(self) -> None:
+        self.sock.close()
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+
+
+def execute(job: Job, zygote: ControllerZygote | None = None) -> SuiteEntry:
     """Run ``job`` in this process and return its outcome; bad input is exit 2, never an exception."""
     from hil.errors import InputError
     from hil.runner import run
@@ -69,32 +187,38 @@ def execute(job: Job) -> SuiteEntry:
             controller=job.controller,
             clock_mode=job.clock_mode,
             scenario_path=job.scenario_path,
+            spawn=None if zygote is None else zygote.spawn,
         )
     except InputError as exc:
         return SuiteEntry(job.label, job.scenario.name, 2, False, str(exc))
     return SuiteEntry.from_result(Path(job.label), res)
 
 
-def _serve(conn: mpc.Connection) -> None:
+def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
     """A worker's loop: receive (id, Job), send (id, SuiteEntry); exit when the parent hangs up."""
     # Ctrl-C in a terminal reaches every process of the group. Between runs the parent decides; during a
     # run the runner installs its own handler, which finishes the recording and returns "interrupted".
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    while True:
-        try:
-            job_id, job = conn.recv()
-        except (EOFError, OSError, KeyboardInterrupt):
-            return
-        try:
-            out = execute(job)
-        except Exception as exc:  # a harness bug must not take the pool down; the run reports it
-            last = traceback.format_exception_only(exc)[-1].strip()
-            out = SuiteEntry(job.label, job.scenario.name, 1, False, f"run error: {last}")
-        try:
-            conn.send((job_id, out))
-        except (BrokenPipeError, OSError):
-            return
+    zygote = ControllerZygote() if use_zygote and _become_subreaper() else None
+    try:
+        while True:
+            try:
+                job_id, job = conn.recv()
+            except (EOFError, OSError, KeyboardInterrupt):
+                return
+            try:
+                out = execute(job, zygote)
+            except Exception as exc:  # a harness bug must not take the pool down; the run reports it
+                last = traceback.format_exception_only(exc)[-1].strip()
+                out = SuiteEntry(job.label, job.scenario.name, 1, False, f"run error: {last}")
+            try:
+                conn.send((job_id, out))
+            except (BrokenPipeError, OSError):
+                return
+    finally:
+        if zygote is not None:
+            zygote.close()
 
 
 @dataclass
@@ -110,10 +234,11 @@ class WorkerPool:
     Use as a context manager: leaving it (normally, on an exception or a signal) stops every worker.
     """
 
-    def __init__(self, jobs: int) -> None:
+    def __init__(self, jobs: int, *, zygote: bool = True) -> None:
         if jobs < 1:
             raise ValueError(f"jobs must be >= 1 (got {jobs})")
         self.jobs = jobs
+        self.zygote = zygote
         self._ctx = multiprocessing.get_context("forkserver")
         self._ctx.set_forkserver_preload(_PRELOAD)
         self._workers: list[_Worker] = []
@@ -136,7 +261,7 @@ class WorkerPool:
 
     def _spawn(self) -> _Worker:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_serve, args=(child,), name="hil-worker", daemon=False)
+        proc = self._ctx.Process(target=_serve, args=(child, self.zygote), name="hil-worker", daemon=False)
         proc.start()
         child.close()
         return _Worker(proc, parent)

@@ -1,0 +1,178 @@
+"""A controller zygote: ``python -m controllers.zygote FD`` imports the node once and forks controllers.
+
+Starting ``python -m controllers.node`` costs the interpreter, the imports and building the law (the
+hybrid MPC's problems, the explicit tables): seconds on a quiet machine, more than the 30 s start-up
+timeout on a loaded one. The zygote pays that once. On each request it forks a process that runs
+:func:`controllers.node.main` with the request's arguments, environment, working directory and log file,
+exactly as the command line would; the laws it has built are handed over by the fork, fresh (the zygote
+never runs them). The fork is separate from the harness, as the node is.
+
+Protocol on the inherited SOCK_SEQPACKET socket FD: a request is one JSON message ``{"args": [...],
+"env": {...}, "cwd": "..."}`` carrying the log file's descriptor (SCM_RIGHTS); the answer is ``{"pid": N}``
+or ``{"error": "..."}``. The controller is forked twice, so it is re-parented to the requesting
+process, which must be a child subreaper (``PR_SET_CHILD_SUBREAPER``) to wait for it. The zygote exits
+when the socket closes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import socket
+import sys
+from pathlib import Path
+from typing import Any
+
+from controllers import node
+from controllers.model import VehicleModel
+
+__all__ = ["main"]
+
+_MAX_MSG = 1 << 20
+
+
+class _LawCache:
+    """Built laws by (name, model file bytes); make_controller's stand-in in the forked controller."""
+
+    def __init__(self, sock_fd: int) -> None:
+        self.built: dict[tuple[str, str], Any] = {}
+        self._make = node.make_controller
+        self.sock_fd = sock_fd  # closed in each controller: only the zygote answers on it
+
+    def prebuild(self, args: list[str]) -> None:
+        """Build the law a request names, here in the zygote, if not built yet."""
+        name, model = _opt(args, "--controller", "baseline"), _opt(args, "--model", None)
+        key = (name, _digest(model))
+        if key not in self.built and name in node.CONTROLLERS:
+            try:
+                m = VehicleModel.from_yaml(model) if model else VehicleModel()
+                self.built[key] = self._make(name, m)
+            except Exception:  # the forked node builds it itself and reports the error as it would
+                return
+
+    def install(self, args: list[str]) -> None:
+        """In the forked controller: make_controller returns the prebuilt law for this request."""
+        key = (_opt(args, "--controller", "baseline"), _digest(_opt(args, "--model", None)))
+        law = self.built.get(key)
+        make = self._make
+
+        def make_controller(name: str, model: VehicleModel) -> Any:
+            return law if law is not None and name == key[0] else make(name, model)
+
+        node.make_controller = make_controller  # type: ignore[assignment]
+
+
+def _opt(args: list[str], flag: str, default: str | None) -> str | None:
+    for i, a in enumerate(args):
+        if a == flag and i + 1 < len(args):
+            return args[i + 1]
+        if a.startswith(flag + "="):
+            return a.split("=", 1)[1]
+    return default
+
+
+def _digest(path: str | None) -> str:
+    if not path:
+        return ""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return f"unreadable:{path}"
+
+
+def _child(req: dict[str, Any], logfd: int, cache: _LawCache) -> None:
+    """The controller process: the node's main with the request's stdio, environment and directory."""
+    try:
+        os.close(cache.sock_fd)
+        os.dup2(logfd, 1)
+        os.dup2(logfd, 2)
+        os.close(logfd)
+        devnull = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(devnull, 0)
+        os.close(devnull)
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
+            signal.signal(s, signal.SIG_DFL)
+        os.environ.clear()
+        os.environ.update(req["env"])
+        os.chdir(req["cwd"])
+        args = list(req["args"])
+        sys.argv = ["controllers.node", *args]
+        cache.install(args)
+        code = node.main(args)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(code if isinstance(code, int) else 1)
+
+
+def _spawn(req: dict[str, Any], logfd: int, cache: _LawCache) -> int:
+    """Fork twice; return the controller's pid (its parent, the middle fork, has already exited)."""
+    r, w = os.pipe()
+    mid = os.fork()
+    if mid == 0:
+        os.close(r)
+        pid = os.fork()
+        if pid == 0:
+            os.close(w)
+            _child(req, logfd, cache)
+        os.write(w, str(pid).encode())
+        os._exit(0)
+    os.close(w)
+    data = b""
+    while chunk := os.read(r, 64):
+        data += chunk
+    os.close(r)
+    os.waitpid(mid, 0)
+    return int(data)
+
+
+def serve(sock: socket.socket) -> None:
+    """Answer spawn requests until the socket closes."""
+    cache = _LawCache(sock.fileno())
+    while True:
+        try:
+            msg, fds, _flags, _addr = socket.recv_fds(sock, _MAX_MSG, 1)
+        except (OSError, KeyboardInterrupt):
+            return
+        if not msg:
+            return
+        try:
+            req = json.loads(msg)
+            if len(fds) != 1:
+                raise ValueError("expected one file descriptor (the log file)")
+            cache.prebuild(list(req["args"]))
+            pid = _spawn(req, fds[0], cache)
+            answer: dict[str, Any] = {"pid": pid}
+        except Exception as exc:
+            answer = {"error": f"{type(exc).__name__}: {exc}"}
+        finally:
+            for fd in fds:
+                os.close(fd)
+        try:
+            sock.send(json.dumps(answer).encode())
+        except OSError:
+            return
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m controllers.zygote FD``: serve on the inherited socket FD."""
+    args = sys.argv[1:] if argv is None else argv
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the harness that started it decides when it ends
+    sock = socket.socket(fileno=int(args[0]))
+    sock.send(b'{"ready": true}')
+    serve(sock)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
