@@ -74,10 +74,16 @@ def test_samplers_grid_random_qmc(tmp_path: Path) -> None:
         "vehicle.mass_kg": {"low": 0.6, "high": 0.7},
         "seed": {"values": [1, 2]},
     }
-    grid = load_campaign(_files(tmp_path, {"name": "g", "parameters": {**params, "vehicle.mass_kg": {"values": [0.6, 0.7]}}}))
+    grid = load_campaign(
+        _files(tmp_path, {"name": "g", "parameters": {**params, "vehicle.mass_kg": {"values": [0.6, 0.7]}}})
+    )
     assert len(points(grid)) == 3 * 2 * 2
     for kind in ("random", "sobol", "halton"):
-        c = load_campaign(_files(tmp_path, {"name": kind, "sampler": {"kind": kind, "n": 16, "seed": 3}, "parameters": params}))
+        c = load_campaign(
+            _files(
+                tmp_path, {"name": kind, "sampler": {"kind": kind, "n": 16, "seed": 3}, "parameters": params}
+            )
+        )
         a, b = points(c), points(c)
         assert a == b and len(a) == 16  # seeded: the same points every time
         masses = [p["vehicle.mass_kg"] for p in a]
@@ -86,7 +92,11 @@ def test_samplers_grid_random_qmc(tmp_path: Path) -> None:
         data, seed = c.resolve(a[0])
         assert data["noise"]["mocap_pos_m"] == pytest.approx(a[0]["noise.mocap_pos_m"] * 0.0005)
         assert seed == a[0]["seed"]
-    c2 = load_campaign(_files(tmp_path, {"name": "s", "sampler": {"kind": "sobol", "n": 16, "seed": 4}, "parameters": params}))
+    c2 = load_campaign(
+        _files(
+            tmp_path, {"name": "s", "sampler": {"kind": "sobol", "n": 16, "seed": 4}, "parameters": params}
+        )
+    )
     assert points(c2) != points(c)
 
 
@@ -96,8 +106,13 @@ def test_wilson_and_envelope_boundary() -> None:
     lo, hi = wilson(5, 10)
     assert lo < 0.5 < hi and hi - 0.5 == pytest.approx(0.5 - lo)
     rows = [
-        {"run_id": str(i), "passed": x < 0.6, "failed_check": "" if x < 0.6 else "estimator_error",
-         "param.d": x, "passed.estimator_error": x < 0.6}
+        {
+            "run_id": str(i),
+            "passed": x < 0.6,
+            "failed_check": "" if x < 0.6 else "estimator_error",
+            "param.d": x,
+            "passed.estimator_error": x < 0.6,
+        }
         for i, x in enumerate([0.1 * k for k in range(10)])
     ]
     env = envelope(rows, bins=5)
@@ -109,10 +124,15 @@ def test_wilson_and_envelope_boundary() -> None:
 # -- runs -----------------------------------------------------------------------------------------------
 @pytest.mark.timeout(1200)
 def test_sigkill_midway_then_rerun_every_run_exactly_once(tmp_path: Path) -> None:
-    f = _files(tmp_path, {"name": "k", "sampler": {"kind": "grid"}, "parameters": {"seed": {"values": list(range(1, 9))}}})
+    f = _files(
+        tmp_path,
+        {"name": "k", "sampler": {"kind": "grid"}, "parameters": {"seed": {"values": list(range(1, 9))}}},
+    )
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "hil.cli", "campaign", str(f), "--out", str(out), "--jobs", "2"]
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     kill_after = random.Random().randint(1, 5)  # a random point: after 1..5 finished runs
     deadline = time.monotonic() + 900
     while time.monotonic() < deadline and proc.poll() is None:
@@ -138,7 +158,10 @@ def test_sigkill_midway_then_rerun_every_run_exactly_once(tmp_path: Path) -> Non
 def test_report_writes_page_pngs_and_keeps_failures(tmp_path: Path) -> None:
     f = _files(
         tmp_path,
-        {"name": "r", "parameters": {"seed": {"values": [1, 2]}, "vehicle.mass_kg": {"values": [0.65, 0.95]}}},
+        {
+            "name": "r",
+            "parameters": {"seed": {"values": [1, 2]}, "vehicle.mass_kg": {"values": [0.65, 0.95]}},
+        },
     )
     out = tmp_path / "out"
     cp = _hil("campaign", str(f), "--out", str(out))
@@ -166,9 +189,7 @@ def test_report_writes_page_pngs_and_keeps_failures(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(1200)
 def test_shrink_writes_a_yaml_that_hil_run_fails_with_the_same_check(tmp_path: Path) -> None:
-    f = _files(
-        tmp_path, {"name": "s", "parameters": {"vehicle.mass_kg": {"values": [1.0], "nominal": 0.65}}}
-    )
+    f = _files(tmp_path, {"name": "s", "parameters": {"vehicle.mass_kg": {"values": [1.0], "nominal": 0.65}}})
     out = tmp_path / "out"
     assert _hil("campaign", str(f), "--out", str(out)).returncode == 1
     [rec] = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
@@ -216,7 +237,7 @@ def test_mode_transitions_injects_at_the_ff_to_pi_switch(tmp_path: Path) -> None
         )
     )
     out = tmp_path / "out"
-    cp = _hil("campaign", str(f), "--out", str(out), "--keep", "all", timeout=1100)
+    cp = _hil("campaign", str(f), "--out", str(out), "--keep", "all", "--jobs", "1", timeout=1100)
     assert cp.returncode in (0, 1), cp.stderr
     switches = json.loads((out / "nominal" / "switch_times.json").read_text())
     # the nominal run (no fault) switched lon FF -> PI once, at its first contact
@@ -254,16 +275,35 @@ def test_local_and_ray_give_identical_results_per_run(tmp_path: Path) -> None:
         pytest.skip(why)
     f = _files(
         tmp_path,
-        {"name": "lr", "sampler": {"kind": "random", "n": 50, "seed": 7},
-         "parameters": {"seed": {"low": 1, "high": 10000, "integer": True},
-                        "noise.mocap_pos_m": {"low": 1.0, "high": 20.0, "relative": True}}},
+        {
+            "name": "lr",
+            "sampler": {"kind": "random", "n": 50, "seed": 7},
+            "parameters": {
+                "seed": {"low": 1, "high": 10000, "integer": True},
+                "noise.mocap_pos_m": {"low": 1.0, "high": 20.0, "relative": True},
+            },
+        },
         {**HOVER, "duration_s": 0.5},
     )
     results = {}
     for backend in ("local", "ray"):
         out = tmp_path / backend
-        cmd = [sys.executable, "-m", "hil.cli", "campaign", str(f), "--out", str(out), "--backend", backend,
-               "--jobs", "2", "--keep", "none", "-q"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "hil.cli",
+            "campaign",
+            str(f),
+            "--out",
+            str(out),
+            "--backend",
+            backend,
+            "--jobs",
+            "2",
+            "--keep",
+            "none",
+            "-q",
+        ]
         if backend == "ray":  # Ray listens on every address otherwise: loopback-only namespace
             inner = " ".join(f"'{a}'" for a in cmd)
             cmd = ["unshare", "-n", "sh", "-c", f"ip link set lo up; exec {inner}"]
@@ -272,7 +312,9 @@ def test_local_and_ray_give_identical_results_per_run(tmp_path: Path) -> None:
         results[backend] = {r["run_id"]: r for r in pq.read_table(out / "results.parquet").to_pylist()}
     assert len(results["local"]) == 50
     assert results["local"].keys() == results["ray"].keys()
-    keys = [k for k in next(iter(results["local"].values())) if k.startswith(("measured.", "passed.", "param."))]
+    keys = [
+        k for k in next(iter(results["local"].values())) if k.startswith(("measured.", "passed.", "param."))
+    ]
     keys += ["passed", "failed_check", "sim_time_s"]
     for rid, a in results["local"].items():
         b = results["ray"][rid]

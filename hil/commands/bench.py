@@ -22,6 +22,10 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             from controllers.hybrid.bench_explicit import verify_explicit
 
             result["verify"] = verify_explicit(args.verify, args.seed)
+    elif args.what == "campaign":
+        from hil.campaign.bench import bench_campaign
+
+        result = bench_campaign(Path(args.scenario), args.runs, args.jobs)
     else:
         from hil.runner import run
         from hil.scenario import load_scenario
@@ -47,13 +51,18 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
-    b = sub.add_parser("bench", help="benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)")
-    b.add_argument("what", choices=("controller", "run"))
+    b = sub.add_parser(
+        "bench",
+        help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'campaign' (warm vs cold runs/min)",
+    )
+    b.add_argument("what", choices=("controller", "run", "campaign"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--runs", type=int, default=6, help="campaign: seeds run each way")
+    b.add_argument("--jobs", type=int, default=1, help="campaign: runs at once, each way")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
