@@ -219,8 +219,8 @@ DOCK_SHORT = {  # dock_position_loss, closer to the wall and faster, so the runs
 
 @pytest.mark.timeout(1200)
 def test_mode_transitions_injects_at_the_ff_to_pi_switch(tmp_path: Path) -> None:
-    from hil import topics
-    from hil.recording import read_json
+    from hil.record import topics
+    from hil.record.reader import read_json
 
     base = Path(__file__).resolve().parents[1] / "scenarios" / "dock_position_loss.yaml"
     shutil.copy(base, tmp_path / "dock.yaml")

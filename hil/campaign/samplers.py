@@ -63,8 +63,8 @@ def mode_switch_times(recording: Path, signal: str, switches: str) -> list[float
     ``signal``: a ``/ctrl/internal`` field (``mode_lon`` ...; 0 = FF, 1 = PI) or ``sim_mode`` (the true
     contact mode on ``/sim/mode``). ``switches``: ``FF->PI``, ``PI->FF`` or ``any``.
     """
-    from hil import topics
-    from hil.recording import read_json
+    from hil.record import topics
+    from hil.record.reader import read_json
 
     seq: list[tuple[float, str]] = []
     if signal == "sim_mode":
