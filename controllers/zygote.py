@@ -43,7 +43,7 @@ class _LawCache:
 
     def prebuild(self, args: list[str]) -> None:
         """Build the law a request names, here in the zygote, if not built yet."""
-        name, model = _opt(args, "--controller", "baseline"), _opt(args, "--model", None)
+        name, model = _opt(args, "--controller", "baseline") or "baseline", _opt(args, "--model", None)
         key = (name, _digest(model))
         if key not in self.built and name in node.CONTROLLERS:
             try:
@@ -54,7 +54,7 @@ class _LawCache:
 
     def install(self, args: list[str]) -> None:
         """In the forked controller: make_controller returns the prebuilt law for this request."""
-        key = (_opt(args, "--controller", "baseline"), _digest(_opt(args, "--model", None)))
+        key = (_opt(args, "--controller", "baseline") or "baseline", _digest(_opt(args, "--model", None)))
         law = self.built.get(key)
         make = self._make
 

@@ -26,7 +26,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("hil.commands.recover", "rebuild an indexed MCAP file from a truncated one"),
     "inject": ("hil.inject", "inject a failure into a running harness (MAVSDK Failure plugin)"),
     "identify": ("hil.identify", "grey-box identification of the attitude model (1) from a recording"),
-    "campaign": ("hil.commands.campaign", "fault campaigns: run one, report its envelope, shrink a failing run"),
+    "campaign": (
+        "hil.commands.campaign",
+        "fault campaigns: run one, report its envelope, shrink a failing run",
+    ),
     "bench": ("hil.commands.bench", "benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)"),
 }
 

@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from hil.campaign.model import CampaignError, load_campaign
+from hil.campaign.model import load_campaign
 from hil.campaign.report import envelope, wilson
 from hil.campaign.samplers import points
 

@@ -63,7 +63,7 @@ def envelope(rows: list[dict[str, Any]], bins: int = 8) -> dict[str, Any]:
         v = np.array([float(r[k]) for r in rows])
         e = _edges(v, bins)
         idx = np.clip(np.searchsorted(e, v, side="right") - 1, 0, len(e) - 2)
-        rows_k = []
+        rows_k: list[dict[str, Any]] = []
         for b in range(len(e) - 1):
             sel = idx == b
             n, f = int(sel.sum()), int(failed[sel].sum())

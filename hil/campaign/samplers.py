@@ -68,13 +68,13 @@ def mode_switch_times(recording: Path, signal: str, switches: str) -> list[float
 
     seq: list[tuple[float, str]] = []
     if signal == "sim_mode":
-        seq = [(t / 1e6, d["mode"]) for t, d in read_json(recording, topics.MODE)]
+        seq = [(t_us / 1e6, d["mode"]) for t_us, d in read_json(recording, topics.MODE)]
     else:
-        for t, d in read_json(recording, topics.INTERNAL):
+        for t_us, d in read_json(recording, topics.INTERNAL):
             v = d.get(signal)
             if isinstance(v, int | float) and v == v:
-                seq.append((t / 1e6, "PI" if v >= 0.5 else "FF"))
-    out = []
+                seq.append((t_us / 1e6, "PI" if v >= 0.5 else "FF"))
+    out: list[float] = []
     for (_, a), (t, b) in itertools.pairwise(seq):
         if a != b and (switches == "any" or switches == f"{a}->{b}"):
             out.append(t)
