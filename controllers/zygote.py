@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from controllers import node
+from controllers import node  # the imports this process exists to pay once
 from controllers.model import VehicleModel
 
 __all__ = ["main"]
@@ -167,9 +167,14 @@ def serve(sock: socket.socket) -> None:
 def main(argv: list[str] | None = None) -> int:
     """``python -m controllers.zygote FD``: serve on the inherited socket FD."""
     args = sys.argv[1:] if argv is None else argv
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the harness that started it decides when it ends
+    # The worker that started it decides when it ends (Ctrl-C reaches the whole process group; a worker
+    # ignores SIGINT, and so, inherited, does this process from its start).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     sock = socket.socket(fileno=int(args[0]))
-    sock.send(b'{"ready": true}')
+    try:
+        sock.send(b'{"ready": true}')
+    except OSError:  # the worker ended while this process was still importing
+        return 0
     serve(sock)
     return 0
 

@@ -111,22 +111,14 @@ def test_jobs_interrupted_ends_clean(tmp_path: Path, sig: signal.Signals) -> Non
         stderr=subprocess.PIPE,
         text=True,
     )
-    # wait until both workers have a controller running (a run is in progress), then signal
+    # wait until both workers are inside a run (each run's recording is open), then signal
     deadline = time.monotonic() + 240
-    kids: set[int] = set()
-    while time.monotonic() < deadline:
-        kids = _descendants(proc.pid)
-        ctrl = (
-            [p for p in kids if b"controllers.node" in Path(f"/proc/{p}/cmdline").read_bytes()]
-            if kids
-            else []
-        )
-        if len(ctrl) >= 2:
-            break
-        time.sleep(0.5)
-    else:
+    while time.monotonic() < deadline and len(list((tmp_path / "out").glob("*.mcap.partial"))) < 2:
+        time.sleep(0.2)
+    if len(list((tmp_path / "out").glob("*.mcap.partial"))) < 2:
         proc.kill()
         pytest.fail("the suite's runs never started")
+    time.sleep(1.0)
     kids = _descendants(proc.pid)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
