@@ -160,7 +160,10 @@ def test_report_writes_page_pngs_and_keeps_failures(tmp_path: Path) -> None:
         tmp_path,
         {
             "name": "r",
-            "parameters": {"seed": {"values": [1, 2]}, "vehicle.mass_kg": {"values": [0.65, 0.95]}},
+            "parameters": {
+                "noise.mocap_pos_m": {"values": [1, 2], "relative": True},
+                "vehicle.mass_kg": {"values": [0.65, 0.95]},
+            },
         },
     )
     out = tmp_path / "out"
@@ -181,7 +184,7 @@ def test_report_writes_page_pngs_and_keeps_failures(tmp_path: Path) -> None:
     text = page.read_text()
     assert "final_position" in text and "vehicle.mass_kg" in text
     assert (out / "report" / "rate_vehicle_mass_kg.png").stat().st_size > 1000
-    assert (out / "report" / "heat_seed__vehicle_mass_kg.png").exists()
+    assert (out / "report" / "heat_noise_mocap_pos_m__vehicle_mass_kg.png").stat().st_size > 1000
     summary = json.loads((out / "report" / "summary.json").read_text())
     assert summary["runs"] == 4 and summary["failures"] == 2
     assert summary["by_failed_check"]["final_position"]["count"] == 2

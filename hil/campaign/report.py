@@ -2,8 +2,8 @@
 
 From ``results.parquet``: the failure rate against each parameter with Wilson 95 % intervals, a heat map
 for each pair of parameters, the boundary where the verdict changes (adjacent bins whose failure rate
-crosses one half), and the failing runs grouped by the check that failed. ``summary.json`` beside the page
-holds the same numbers for scripts and docs. matplotlib is imported only here.
+crosses one half), and the failing runs grouped by the check that failed. ``summary.json`` and
+``summary.md`` beside the page hold the same numbers for scripts and docs. matplotlib is imported only here.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from hil.campaign.store import Store
 from hil.errors import InputError
 
-__all__ = ["envelope", "wilson", "write_report"]
+__all__ = ["envelope", "markdown", "wilson", "write_report"]
 
 Z95 = 1.959964
 
@@ -78,10 +78,10 @@ def envelope(rows: list[dict[str, Any]], bins: int = 8) -> dict[str, Any]:
                     "wilson": [lo, hi],
                 }
             )
-        boundary = [
+        boundary = [  # a seed has no order: no boundary along it
             {"between": [a["low"], b["high"]], "rate": [a["rate"], b["rate"]]}
             for a, b in itertools.pairwise([x for x in rows_k if x["n"]])
-            if (a["rate"] < 0.5) != (b["rate"] < 0.5)
+            if (a["rate"] < 0.5) != (b["rate"] < 0.5) and k != "param.seed"
         ]
         per[k.removeprefix("param.")] = {"bins": rows_k, "boundary": boundary}
     groups: dict[str, list[dict[str, Any]]] = {}
@@ -122,7 +122,10 @@ def _plots(rows: list[dict[str, Any]], env: dict[str, Any], outdir: Path) -> lis
         bs = [b for b in d["bins"] if b["n"]]
         x = [(b["low"] + b["high"]) / 2 for b in bs]
         y = [b["rate"] for b in bs]
-        err = [[b["rate"] - b["wilson"][0] for b in bs], [b["wilson"][1] - b["rate"] for b in bs]]
+        err = [
+            [max(0.0, b["rate"] - b["wilson"][0]) for b in bs],
+            [max(0.0, b["wilson"][1] - b["rate"]) for b in bs],
+        ]
         fig, ax = plt.subplots(figsize=(5, 3.2))
         ax.errorbar(x, y, yerr=err, fmt="o-", capsize=3)
         ax.set_xlabel(name)
@@ -134,7 +137,7 @@ def _plots(rows: list[dict[str, Any]], env: dict[str, Any], outdir: Path) -> lis
         fig.savefig(p, dpi=100)
         plt.close(fig)
         pngs.append(p)
-    names = list(env["parameters"])
+    names = [n for n in env["parameters"] if n != "seed"] or list(env["parameters"])
     for a, b in itertools.combinations(names, 2):
         va = np.array([float(r[f"param.{a}"]) for r in rows])
         vb = np.array([float(r[f"param.{b}"]) for r in rows])
@@ -164,6 +167,49 @@ def _fmt(v: Any) -> str:
     return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
 
 
+def markdown(env: dict[str, Any]) -> str:
+    """The envelope as Markdown tables (what docs/campaigns.md quotes)."""
+    lo, hi = env["failure_wilson"]
+    out = [
+        f"{env['runs']} runs, {env['failures']} failed (rate {env['failure_rate']:.3f}, Wilson 95 % {lo:.3f}-{hi:.3f}).",
+        "",
+    ]
+    for name, d in env["parameters"].items():
+        if name == "seed":
+            continue
+        out += [
+            f"`{name}`:",
+            "",
+            "| bin | runs | failed | rate | Wilson 95 % |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for b in d["bins"]:
+            if b["n"]:
+                w = b["wilson"]
+                out.append(
+                    f"| {b['low']:.3g}-{b['high']:.3g} | {b['n']} | {b['failures']} | {b['rate']:.2f} | {w[0]:.2f}-{w[1]:.2f} |"
+                )
+        if d["boundary"]:
+            out.append("")
+            out.append(
+                "verdict changes (rate crosses 0.5): "
+                + "; ".join(f"{x['between'][0]:.3g}-{x['between'][1]:.3g}" for x in d["boundary"])
+            )
+        out.append("")
+    out += ["| first failing check | runs | parameter ranges of those runs |", "| --- | --- | --- |"]
+    for c, g in env["by_failed_check"].items():
+        ranges = ", ".join(
+            f"{k} {_fmt(v[0])}-{_fmt(v[1])}" for k, v in g["param_ranges"].items() if k != "seed"
+        )
+        out.append(f"| {c} | {g['count']} | {ranges} |")
+    out += [
+        "",
+        "Runs in which each check failed (any position): "
+        + ", ".join(f"{k} {v}" for k, v in env["check_failures"].items()),
+    ]
+    return "\n".join(out) + "\n"
+
+
 def write_report(directory: Path, out: Path | None = None) -> Path:
     """Write ``DIR/report/index.html`` (or ``out``), its PNGs and ``summary.json``; return the page."""
     store = Store(directory)
@@ -174,6 +220,7 @@ def write_report(directory: Path, out: Path | None = None) -> Path:
     page = out or directory / "report" / "index.html"
     page.parent.mkdir(parents=True, exist_ok=True)
     (page.parent / "summary.json").write_text(json.dumps(env, indent=1))
+    (page.parent / "summary.md").write_text(markdown(env))
     pngs = _plots(rows, env, page.parent)
     meta = (
         json.loads((directory / "campaign.json").read_text())
