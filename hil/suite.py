@@ -61,6 +61,9 @@ def run_parallel(
     seed: int | None = None,
     clock_mode: str | None = None,
     controller: str | None = None,
+    link: str | None = None,
+    signing_key: str | None = None,
+    peer: str | None = None,
     on_done: Callable[[SuiteEntry], None] | None = None,
 ) -> list[SuiteEntry]:
     """Run each validated scenario on ``jobs`` warm worker processes (:mod:`hil.workers`); results in
@@ -68,7 +71,10 @@ def run_parallel(
     verdicts and measured values are those of ``hil run FILE``, seed for seed."""
     from hil.workers import Job, WorkerPool
 
-    batch = [Job(sc, out_dir, path, seed, controller, clock_mode) for path, sc in scenarios]
+    batch = [
+        Job(sc, out_dir, path, seed, controller, clock_mode, link, signing_key, peer)
+        for path, sc in scenarios
+    ]
     done: dict[int, SuiteEntry] = {}
     with WorkerPool(min(jobs, len(batch)) or 1) as pool:
         for i, entry in pool.imap_unordered(batch):

@@ -52,7 +52,8 @@ class Job:
     """One run: a validated scenario and the ``hil run`` options that apply to it.
 
     ``scenario_path`` is attached to the recording and anchors a relative ``controller_model``;
-    ``seed``, ``controller``, ``clock_mode`` override the scenario's as ``--seed`` etc. do.
+    ``seed``, ``controller``, ``clock_mode``, ``link``, ``signing_key``, ``peer`` are ``hil run``'s
+    options of those names.
     """
 
     scenario: Scenario
@@ -61,6 +62,9 @@ class Job:
     seed: int | None = None
     controller: str | list[str] | None = None
     clock_mode: str | None = None
+    link: str | None = None
+    signing_key: str | None = None
+    peer: str | None = None
 
     @property
     def label(self) -> str:
@@ -187,6 +191,9 @@ def execute(job: Job, zygote: ControllerZygote | None = None) -> SuiteEntry:
             controller=job.controller,
             clock_mode=job.clock_mode,
             scenario_path=job.scenario_path,
+            link=job.link,
+            signing_key=job.signing_key,
+            peer=job.peer,
             spawn=None if zygote is None else zygote.spawn,
         )
     except InputError as exc:
