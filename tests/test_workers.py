@@ -168,3 +168,26 @@ def test_run_dir_jobs2_same_verdicts_and_values_as_jobs1(tmp_path: Path) -> None
     for a, b in zip(res[1], res[2], strict=True):
         assert a["passed"] == b["passed"]
         assert _measured(a["checks"]) == _measured(b["checks"])
+
+
+@pytest.mark.timeout(900)
+def test_zygote_controller_gives_the_same_run_as_a_fresh_controller_process(tmp_path: Path) -> None:
+    from hil.record.reader import load
+
+    # a wide start-up timeout: the fresh process builds the law before its first HEARTBEAT (19 s measured
+    # under load), the zygote before the runner starts waiting
+    sc = parse_scenario(
+        {**HOVER, "controller": "hybrid-online", "duration_s": 1.0, "clock": {"startup_timeout_s": 300}}
+    )
+    with WorkerPool(1) as pool:
+        [(_, warm)] = list(pool.imap_unordered([Job(sc, tmp_path / "warm", seed=3)]))
+    cold = run(sc, tmp_path / "cold", seed=3)  # subprocess.Popen of python -m controllers.node
+    assert warm.passed == cold.verdict.passed
+    assert _measured(warm.checks) == _measured([c.as_dict() for c in cold.verdict.checks])
+    meta_w = load(Path(warm.recording)).metadata["run"]
+    meta_c = load(cold.recording).metadata["run"]
+    # the node's own command line in both (the warm one was forked from the zygote with these arguments)
+    assert meta_w["controller_command"].split()[:5] == meta_c["controller_command"].split()[:5]
+    assert meta_w["controller_command"].split()[1:3] == ["-m", "controllers.node"]
+    log = Path(warm.recording).with_suffix("").with_suffix(".controller.log").read_text()
+    assert "controller hybrid-online" in log
