@@ -4,8 +4,8 @@ Starting ``python -m controllers.node`` costs the interpreter, the imports and b
 hybrid MPC's problems, the explicit tables): seconds on a quiet machine, more than the 30 s start-up
 timeout on a loaded one. The zygote pays that once. On each request it forks a process that runs
 :func:`controllers.node.main` with the request's arguments, environment, working directory and log file,
-exactly as the command line would; the laws it has built are handed over by the fork, fresh (the zygote
-never runs them). The fork is separate from the harness, as the node is.
+exactly as the command line would; the laws it has built (registered names only, through
+``controllers.registry``) are handed over by the fork, fresh (the zygote never runs them). The fork is separate from the harness, as the node is.
 
 Protocol on the inherited SOCK_SEQPACKET socket FD: a request is one JSON message ``{"args": [...],
 "env": {...}, "cwd": "..."}`` carrying the log file's descriptor (SCM_RIGHTS); the answer is ``{"pid": N}``
@@ -22,10 +22,11 @@ import os
 import signal
 import socket
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
-from controllers import node  # the imports this process exists to pay once
+from controllers import node, registry, runtime  # the imports this process exists to pay once
 from controllers.model import VehicleModel
 
 __all__ = ["main"]
@@ -34,34 +35,40 @@ _MAX_MSG = 1 << 20
 
 
 class _LawCache:
-    """Built laws by (name, model file bytes); make_controller's stand-in in the forked controller."""
+    """Built laws by (registered name, model file bytes); the runtime's ``make_law`` in the forked
+    controller returns the prebuilt one (a fresh copy: the zygote never runs it)."""
 
     def __init__(self, sock_fd: int) -> None:
-        self.built: dict[tuple[str, str], Any] = {}
-        self._make = node.make_controller
+        self.built: dict[tuple[str, str], tuple[Any, Any]] = {}  # key -> (factory, law)
+        self._make = runtime.make_law
         self.sock_fd = sock_fd  # closed in each controller: only the zygote answers on it
 
     def prebuild(self, args: list[str]) -> None:
-        """Build the law a request names, here in the zygote, if not built yet."""
-        name, model = _opt(args, "--controller", "baseline") or "baseline", _opt(args, "--model", None)
+        """Build the law a request names, here in the zygote, if it is a registered one not built yet."""
+        name = _opt(args, "--controller", "baseline") or "baseline"
+        model = _opt(args, "--model", None)
         key = (name, _digest(model))
-        if key not in self.built and name in node.CONTROLLERS:
-            try:
-                m = VehicleModel.from_yaml(model) if model else VehicleModel()
-                self.built[key] = self._make(name, m)
-            except Exception:  # the forked node builds it itself and reports the error as it would
-                return
+        if key in self.built or name not in registry.names():
+            return
+        try:
+            factory = registry.load(name)
+            m = VehicleModel.from_yaml(model) if model else VehicleModel()
+            self.built[key] = (factory, self._make(factory, m))
+        except Exception:  # the forked node loads and builds it itself and reports the error as it would
+            return
 
     def install(self, args: list[str]) -> None:
-        """In the forked controller: make_controller returns the prebuilt law for this request."""
+        """In the forked controller: make_law returns the prebuilt law of this request's factory."""
         key = (_opt(args, "--controller", "baseline") or "baseline", _digest(_opt(args, "--model", None)))
-        law = self.built.get(key)
+        built = self.built.get(key)
         make = self._make
 
-        def make_controller(name: str, model: VehicleModel) -> Any:
-            return law if law is not None and name == key[0] else make(name, model)
+        def make_law(factory: Any, model: VehicleModel) -> Any:
+            if built is not None and factory is built[0]:
+                return built[1]
+            return make(factory, model)
 
-        node.make_controller = make_controller  # type: ignore[assignment]
+        runtime.make_law = make_law
 
 
 def _opt(args: list[str], flag: str, default: str | None) -> str | None:
@@ -82,8 +89,12 @@ def _digest(path: str | None) -> str:
         return f"unreadable:{path}"
 
 
-def _child(req: dict[str, Any], logfd: int, cache: _LawCache) -> None:
+def _child(req: dict[str, Any], logfd: int, cache: _LawCache, middle: int) -> None:
     """The controller process: the node's main with the request's stdio, environment and directory."""
+    # The node asks for SIGTERM when its parent dies (PR_SET_PDEATHSIG) and watches its parent pid:
+    # both must see the requesting worker, so wait until the middle fork is gone and we are re-parented.
+    while os.getppid() == middle:
+        time.sleep(0.0005)
     try:
         os.close(cache.sock_fd)
         os.dup2(logfd, 1)
@@ -121,10 +132,11 @@ def _spawn(req: dict[str, Any], logfd: int, cache: _LawCache) -> int:
     mid = os.fork()
     if mid == 0:
         os.close(r)
+        middle = os.getpid()
         pid = os.fork()
         if pid == 0:
             os.close(w)
-            _child(req, logfd, cache)
+            _child(req, logfd, cache, middle)
         os.write(w, str(pid).encode())
         os._exit(0)
     os.close(w)

@@ -31,6 +31,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "fault campaigns: run one, report its envelope, shrink a failing run",
     ),
     "bench": ("hil.commands.bench", "benchmarks: 'controller' (solve times) or 'run' (one scenario's speed)"),
+    "check-controller": (
+        "hil.commands.check_controller",
+        "conformance run of a controller command against the contract (exit 0 = conforms)",
+    ),
+    "contract": (
+        "hil.commands.contract",
+        "the controller contract: --json-schema (config) or --markdown (page)",
+    ),
 }
 
 

@@ -12,10 +12,8 @@ import json
 import math
 import os
 import shlex
-import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +32,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from faults.engine import FaultEngine
+from hil import controller_process
 from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
@@ -59,6 +58,7 @@ from hil.plant import (
     World,
     model_xml,
 )
+from hil.px4 import PROFILE_NAME, Px4Autopilot, check_profile
 from hil.record import topics
 from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
@@ -66,7 +66,6 @@ from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
-BUILTIN_CONTROLLERS = ("baseline", "hybrid-online", "hybrid-explicit")
 EXTERNAL = "external"  # --controller external: no process is started, the unit is on the link
 #: datagrams the plant reads per control tick at most: genuine traffic is a handful, so a flood spends it
 #: and the tick's answer deadline (wall time) then ends the run as "link flooded"
@@ -97,7 +96,7 @@ class RunResult:
     @property
     def realtime_factor(self) -> float:
         """Sim time over the wall time of the simulated loop (start-up and shut-down excluded)."""
-        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else math.inf
+        return self.sim_time_s / self.loop_wall_s if self.loop_wall_s > 0 else 0.0  # 0: the loop never ran
 
 
 @dataclass(frozen=True)
@@ -109,43 +108,7 @@ class StartInfo:
     controller_pid: int
     recording: Path
     gcs_port: int | None = None  # the ground-station endpoint (hil.gcs), None when off
-
-
-def controller_command(
-    spec: str | list[str], mavlink_url: str, config: Path, model: Path | None = None
-) -> list[str]:
-    """The argv of the controller: a built-in name, or any command line.
-
-    ``model``: a VehicleModel YAML (e.g. identified attitude parameters) handed to a built-in as ``--model``.
-
-    A command line may use ``{mavlink_url}`` and ``{config}``; both are also in the environment as
-    HIL_MAVLINK_URL and HIL_CONFIG. Raises ScenarioError when the program does not exist.
-    """
-    if isinstance(spec, str) and spec in BUILTIN_CONTROLLERS:
-        return [
-            sys.executable,
-            "-m",
-            "controllers.node",
-            "--controller",
-            spec,
-            "--mavlink",
-            mavlink_url,
-            "--config",
-            str(config),
-        ] + ([] if model is None else ["--model", str(model)])
-    argv = shlex.split(spec) if isinstance(spec, str) else list(spec)
-    if not argv:
-        raise ScenarioError(
-            f"controller: empty command (expected one of {', '.join(BUILTIN_CONTROLLERS)} or a command line)"
-        )
-    argv = [a.replace("{mavlink_url}", mavlink_url).replace("{config}", str(config)) for a in argv]
-    exe = argv[0]
-    found = shutil.which(exe) if os.sep not in exe else (exe if os.access(exe, os.X_OK) else None)
-    if found is None:
-        raise ScenarioError(
-            f"controller: command {exe!r} not found (expected one of {', '.join(BUILTIN_CONTROLLERS)} or an executable)"
-        )
-    return argv
+    can: dict[str, Any] | None = None  # the CAN bus (interface, channel, port, route), None when unrouted
 
 
 def _link_options(
@@ -227,6 +190,7 @@ class Runner:
         link: str | None = None,
         signing_key: str | Path | None = None,
         peer: str | None = None,
+        profile: str | None = None,
         spawn: Callable[..., Any] | None = None,
     ) -> None:
         self.sc = scenario
@@ -270,6 +234,9 @@ class Runner:
         self._decoded: set[str] = set()
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
         self._answered_ms = -1
+        self._wrong_stamp: tuple[int, str] | None = (
+            None  # (tick, an answer stamped otherwise): named in the verdict
+        )
         self._answer_wall = 0.0
         self.loop_wall_s = 0.0
         self._last_contact: bool | None = None
@@ -324,6 +291,32 @@ class Runner:
         self._tick_sent_wall: dict[int, float] = {}
         self._latency_s: float | None = None
         self._unwanted_at_tick = 0
+        self.px4 = self._px4_profile(profile or scenario.links.profile)
+
+    def _px4_profile(self, profile: str) -> Px4Autopilot | None:
+        """The emulated PX4 of the px4-offboard profile (hil.px4), None for native; ScenarioError if unusable."""
+        why = check_profile(profile, self.mode)
+        if why is not None:
+            raise ScenarioError(why)
+        if profile != PROFILE_NAME:
+            return None
+        spec = self.controller_spec
+        if isinstance(spec, str) and (
+            spec in controller_process.registered_names() or controller_process.is_law_spec(spec)
+        ):
+            raise ScenarioError(
+                f"controller: {self.controller_spec} speaks the native protocol, not PX4's; links.profile "
+                f"{PROFILE_NAME} needs an offboard application (a command line using {{mavlink_url}})"
+            )
+        start = world_to_ned(np.array(self.sc.start.pos))
+        v = self.plant.vehicle
+        return Px4Autopilot(
+            start,
+            -math.radians(self.sc.start.yaw_deg),
+            1.0 / self.sc.rates.mocap_hz,
+            self.sc.noise.mocap_pos_m,
+            v.mass_kg * 9.81 / protocol.THRUST_FULL_SCALE_N,
+        )
 
     def tick_bytes(self) -> int:
         """Bytes the plant may write in one control tick on its MAVLink link: each frame at its full length
@@ -464,6 +457,9 @@ class Runner:
             frame = got
         if self.can.publish(frame):
             return
+        if self.px4 is not None:
+            self.px4.sensor(frame.channel, frame.t_us, frame.data)
+            return
         t = frame.t_us
         d = frame.data
         if frame.channel == "attitude":
@@ -488,6 +484,10 @@ class Runner:
             if f.msg is None:
                 self.log("warning", f"bad frame from controller ({f.error}, {len(f.data)} bytes)")
                 continue
+            if self.px4 is not None:
+                for answer in self.px4.receive(f.msg):
+                    self.send(answer)
+                continue
             kind = f.msg.get_type()
             if kind == "SET_ATTITUDE_TARGET":
                 sp = protocol.decode_attitude_target(f.msg)
@@ -495,7 +495,10 @@ class Runner:
                     self.log("warning", "setpoint with a non-finite field rejected")
                     continue
                 if self.lockstep and sp.t_ms != tick_ms:
-                    continue  # an answer to an older tick, after its deadline passed
+                    if sp.t_ms > self._answered_ms and (self._wrong_stamp or (-1,))[0] != tick_ms:
+                        self._wrong_stamp = (tick_ms, f"answered tick {tick_ms} with time_boot_ms {sp.t_ms}")
+                        self.log("warning", f"setpoint ignored: {self._wrong_stamp[1]}")
+                    continue  # not this tick's answer (a duplicate of an answered one is not named)
                 apply_us = self.plant.t_us + self.sc.clock.compute_delay_us
                 self._pending.append((apply_us, sp))
                 assert self.rec is not None
@@ -529,8 +532,7 @@ class Runner:
         code = self.proc.poll()
         if code is None:
             return None
-        how = f"signal {-code}" if code < 0 else f"code {code}"
-        return f"controller exited ({how}) at t={self.plant.t_us / 1e6:.3f} s"
+        return controller_process.describe_exit(code, self.plant.t_us / 1e6)
 
     def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
@@ -632,6 +634,8 @@ class Runner:
             err = self._controller_alive()
             if err:
                 return err
+            for hook in self.wait_hooks:  # the ground station answers from the moment it is bound
+                hook(self)
             frames = self.link.poll(0.05)
             self._log_refused()
             for f in frames:
@@ -654,36 +658,26 @@ class Runner:
         path = self.out_dir / f"{self.sc.name}-s{self.seed}-{stamp}-{os.getpid()}.mcap"
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
-        surface = self.world.surface_x()
-        cfg_path.write_text(
-            json.dumps(
-                {
-                    "surface": None
-                    if surface is None
-                    else {"type": "plane", "x_ned": surface, "normal_ned": [-1, 0, 0]},
-                    "contact_offset_m": CONTACT_OFFSET_M,
-                    # Guard polyhedra (the paper's P_o: each obstacle grown by its margin), NED boxes.
-                    "guards_ned": [
-                        {
-                            "center": list(world_to_ned(np.array(o.center))),
-                            "half_size": [h + o.guard_margin_m for h in o.half_size],
-                        }
-                        for o in self.sc.world.obstacles
-                    ],
-                    "control_period_s": self.ctrl_period_us / 1e6,
-                    "lockstep": self.mode == "lockstep",
-                    "can": self.can.open(),  # bus parameters when a channel is routed over CAN
-                }
-            )
-        )
+        can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
         self.link, url = self._open_link()
+        # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
         argv = (
             []
             if self.external
-            else controller_command(self.controller_spec, url, cfg_path, self.controller_model)
+            else controller_process.controller_command(
+                self.controller_spec, url, cfg_path, self.controller_model
+            )
         )
-        if self.key_file is not None and self.controller_spec in BUILTIN_CONTROLLERS:
+        if self.key_file is not None and argv[1:3] == ["-m", "controllers.node"]:
             argv += ["--signing-key", str(self.key_file)]
+        cfg = controller_process.config_for(
+            self.sc,
+            control_period_s=self.ctrl_period_us / 1e6,
+            lockstep=self.mode == "lockstep",
+            can=can_bus,
+            contact_offset_m=CONTACT_OFFSET_M,
+        )
+        controller_process.write_config(cfg_path, cfg)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -716,9 +710,11 @@ class Runner:
                         "plant_port": str(getattr(self.link, "port", "")),
                         "link": self.link.describe(),
                         "signing": "on" if self.key is not None else "off",
+                        "can": json.dumps(can_bus),  # null when no channel is routed over CAN
                         "t0_wall_ns": str(t0_wall_ns),
                         "versions": _versions(),
                         "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
+                        "profile": "native" if self.px4 is None else PROFILE_NAME,
                     },
                 )
                 if self.scenario_path is not None:
@@ -742,6 +738,7 @@ class Runner:
                                 pid,
                                 path,
                                 self.gcs.port if self.gcs else None,
+                                can_bus,
                             )
                         )
                     run_error = self._loop(clock, t0_wall_ns // 1000)
@@ -754,7 +751,8 @@ class Runner:
             for hook in self.end_hooks:
                 hook(self)
             self._record_histograms()
-        self.trace.deadline_misses = clock.stats.misses
+        # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
+        self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
         if self.external:
@@ -802,6 +800,8 @@ class Runner:
             url = str(u)
         if self.key is not None:
             link.set_key(self.key, signing_timestamp())
+        if self.px4 is not None:
+            url = self.px4.url(url)
         return link, url
 
     def _accept(self, addr: tuple[str, int]) -> bool:
@@ -851,6 +851,10 @@ class Runner:
             while self._pending and self._pending[0][0] <= t:
                 _, sp = self._pending.pop(0)
                 plant.set_command(sp.roll, sp.pitch, sp.yaw, sp.thrust_n)
+            if self.px4 is not None:
+                err_px4 = self._px4_step(t)
+                if err_px4:
+                    return err_px4
             for hook in self.step_hooks:
                 hook(self)
             due = self.sensors.due(t)
@@ -866,9 +870,10 @@ class Runner:
                 # up to the tick (one datagram per sensor step cost more in sendto than it saved).
                 if t % FLUSH_PERIOD_US == 0 or not self.lockstep:
                     self.link.flush()
-            if t % 1_000_000 == 0:
+            # In the px4-offboard profile PX4's heartbeat, telemetry and answers come from _px4_step.
+            if self.px4 is None and t % 1_000_000 == 0:
                 self.send(protocol.heartbeat(protocol.PLANT_COMPONENT))
-            if t % self.ctrl_period_us == 0:
+            if self.px4 is None and t % self.ctrl_period_us == 0:
                 tick_ms = t // 1000
                 if not clock.lockstep and t > 0:
                     # Real time: the previous tick's answer must have come before this tick.
@@ -906,13 +911,22 @@ class Runner:
                     return (
                         f"controller unresponsive: no answer to the tick at t={t / 1e6:.3f} s "
                         f"within {self.sc.clock.deadline_s:g} s"
+                        + (
+                            f": {self._wrong_stamp[1]}"
+                            if self._wrong_stamp and self._wrong_stamp[0] == tick_ms
+                            else ""
+                        )
                     )
-            elif not clock.lockstep:
+            elif self.px4 is None and not clock.lockstep:
                 self.link.flush()
                 self._handle(self.link.poll(0.0), -1)
                 if self.link.refused_new:
                     self._log_refused()
             plant.step()
+            unstable = plant.new_warning()
+            if unstable:  # MuJoCo reset or overflowed: the rest of the run would measure nothing real
+                self.log("error", unstable)
+                return unstable
             clock.advance()
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
@@ -1017,19 +1031,40 @@ class Runner:
             f"(link {link.describe()})"
         )
 
+    def _px4_step(self, t: int) -> str | None:
+        """One step of the px4-offboard profile: frames in, PX4's answers and telemetry out, its command."""
+        assert self.px4 is not None and self.link is not None and self.rec is not None
+        if t % self.ctrl_period_us == 0:
+            dead = self._controller_alive()
+            if dead:
+                return dead
+        self.px4.t_us = t  # what arrives now is stamped with this step's sim time
+        self._handle(self.link.poll(0.0), -1)
+        if self.link.refused_new:
+            self._log_refused()
+        for msg in self.px4.step(t):
+            self.send(msg)
+        self.link.flush()
+        for kind, at, payload in self.px4.events:
+            if kind == "mode":  # PX4 mode / arming changes, beside the true contact mode they leave as it was
+                self.rec.write_json(
+                    topics.MODE, at, {"mode": "PI" if self._last_contact else "FF", **payload}
+                )
+                self.log(
+                    "info", f"px4: {payload['event']} (mode {payload['px4_mode']}, armed {payload['armed']})"
+                )
+            else:
+                self.fault_state(at, _failsafe_event(at, payload))
+                self.log("warning", f"px4 failsafe: offboard lost, {payload['action']}")
+        self.px4.events.clear()
+        cmd = self.px4.command()
+        if cmd is not None:
+            self.plant.set_command(*cmd)
+        return None
+
     def _stop_controller(self) -> None:
-        p = self.proc
-        if p is None or p.poll() is not None:
-            return
-        try:
-            p.send_signal(signal.SIGCONT)  # a hung (SIGSTOPped) controller must be able to see SIGTERM
-            p.terminate()
-            p.wait(timeout=3)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=3)
-        except ProcessLookupError:
-            pass
+        if self.proc is not None:
+            controller_process.stop(self.proc)
 
     def _finish(self, rec: Recorder, v: Verdict) -> Path:
         t = self.plant.t_us
@@ -1054,19 +1089,37 @@ class Runner:
         return rec.close()
 
 
+def _failsafe_event(t_us: int, payload: dict[str, Any]) -> dict[str, Any]:
+    """A PX4 failsafe as a /fault/state start event (it has no end: PX4 stays in the fallback mode)."""
+    return {
+        "event": "start",
+        "t_s": t_us / 1e6,
+        "fault": "px4_offboard_loss",
+        "target": "offboard setpoints",
+        "type": "failsafe",
+        "trigger": f"no setpoint for COM_OF_LOSS_T = {payload['timeout_s']:g} s",
+        "end": payload["action"],
+        "started_s": t_us / 1e6,
+        "ended_s": None,
+        "end_reason": "",
+        "counters": {"last_setpoint_s": payload["last_setpoint_s"]},
+        "took_effect": True,
+    }
+
+
 def run(scenario: Scenario, out_dir: Path, **kw: Any) -> RunResult:
     """Run ``scenario`` once and return its result (see :class:`Runner` for the keywords)."""
     return Runner(scenario, out_dir, **kw).run()
 
 
 def check_table(results: list[CheckResult]) -> list[tuple[str, str, str, str]]:
-    """Rows (name, measured, bound, PASS/FAIL) for printing."""
+    """Rows (name, measured, bound, PASS/FAIL/not evaluated) for printing."""
     return [
         (
             r.name,
-            f"{r.measured:.4g} {r.unit}".strip(),
+            f"{r.measured:.4g} {r.unit}".strip() if r.evaluated else "-",
             f"{r.bound:.4g} {r.unit}".strip(),
-            "PASS" if r.passed else "FAIL",
+            "PASS" if r.passed else "FAIL" if r.evaluated else "not evaluated",
         )
         for r in results
     ]

@@ -52,7 +52,7 @@ class Job:
     """One run: a validated scenario and the ``hil run`` options that apply to it.
 
     ``scenario_path`` is attached to the recording and anchors a relative ``controller_model``;
-    ``seed``, ``controller``, ``clock_mode``, ``link``, ``signing_key``, ``peer`` are ``hil run``'s
+    ``seed``, ``controller``, ``clock_mode``, ``link``, ``signing_key``, ``peer``, ``profile``, ``gcs_port``, ``gcs_wait_s`` are ``hil run``'s
     options of those names.
     """
 
@@ -65,6 +65,9 @@ class Job:
     link: str | None = None
     signing_key: str | None = None
     peer: str | None = None
+    profile: str | None = None
+    gcs_port: int | None = None
+    gcs_wait_s: float | None = None
 
     @property
     def label(self) -> str:
@@ -194,6 +197,9 @@ def execute(job: Job, zygote: ControllerZygote | None = None) -> SuiteEntry:
             link=job.link,
             signing_key=job.signing_key,
             peer=job.peer,
+            profile=job.profile,
+            gcs_port=job.gcs_port,
+            gcs_wait_s=job.gcs_wait_s,
             spawn=None if zygote is None else zygote.spawn,
         )
     except InputError as exc:
