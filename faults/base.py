@@ -10,11 +10,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
-
 from faults.spec import FaultSpec, target_kind
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # numpy only in annotations: the scenario model imports this module's users
+    import numpy as np
+
     from hil.links.channels import SensorFrame
 
 

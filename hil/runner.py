@@ -64,6 +64,7 @@ from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
+from hil.startup import log_tail, process_age_s
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
 EXTERNAL = "external"  # --controller external: no process is started, the unit is on the link
@@ -92,6 +93,10 @@ class RunResult:
     link_stats: dict[str, int] = field(default_factory=dict)
 
     loop_wall_s: float = 0.0
+    #: wall s from the controller's spawn to its first HEARTBEAT; from the harness process's start
+    #: (imports included) to the first control tick. NaN when the run never got there.
+    startup_heartbeat_s: float = math.nan
+    startup_first_tick_s: float = math.nan
 
     @property
     def realtime_factor(self) -> float:
@@ -239,8 +244,11 @@ class Runner:
         )
         self._answer_wall = 0.0
         self.loop_wall_s = 0.0
+        self.startup_heartbeat_s = math.nan
+        self.startup_first_tick_s = math.nan
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
+        self._runtime = False  # the controller is the shipped runtime (its exit codes are the contract's)
         self.link: MavlinkEndpoint | SerialLink | None = None
         self.rec: Recorder | None = None
         # Hooks for the fault layer: each may return a changed frame or None (suppressed).
@@ -532,7 +540,7 @@ class Runner:
         code = self.proc.poll()
         if code is None:
             return None
-        return controller_process.describe_exit(code, self.plant.t_us / 1e6)
+        return controller_process.describe_exit(code, self.plant.t_us / 1e6, self._runtime)
 
     def _record_truth(self, tr: Truth) -> None:
         assert self.rec is not None
@@ -626,14 +634,17 @@ class Runner:
             self._tick_sent_wall.clear()  # ticks never answered (real time)
         self._tick_sent_wall[t_us // 1000] = time.monotonic()
 
-    def _connect(self, clock: Clock) -> str | None:
-        """Wait for the controller's first HEARTBEAT; an error string when it never comes."""
+    def _connect(self, clock: Clock, log_path: Path) -> str | None:
+        """Wait for the controller's first HEARTBEAT; an error string when it never comes (how long the
+        controller had, and the last lines it printed)."""
         assert self.link is not None
-        limit = time.monotonic() + self.sc.clock.startup_timeout_s
+        spawned = time.monotonic()
+        limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
             err = self._controller_alive()
             if err:
-                return err
+                tail = log_tail(log_path)
+                return f"{err}; its log: {tail}" if tail else err
             for hook in self.wait_hooks:  # the ground station answers from the moment it is bound
                 hook(self)
             frames = self.link.poll(0.05)
@@ -641,6 +652,7 @@ class Runner:
             for f in frames:
                 if f.msg is not None and f.msg.get_type() == "HEARTBEAT":
                     self.record_raw("ctrl->plant", f.data, f.msg)
+                    self.startup_heartbeat_s = time.monotonic() - spawned
                     if self.external:
                         self.log("info", f"unit under test: HEARTBEAT from {self.link.peer()}")
                     return None
@@ -649,7 +661,12 @@ class Runner:
                 f"unit unresponsive: no HEARTBEAT on {self.link.describe()} within "
                 f"{self.sc.clock.startup_timeout_s:g} s of start"
             )
-        return f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start"
+        tail = log_tail(log_path)
+        return (
+            f"controller unresponsive: no HEARTBEAT within {self.sc.clock.startup_timeout_s:g} s of start "
+            f"(clock.startup_timeout_s; it had run {time.monotonic() - spawned:.1f} s); "
+            + (f"its log: {tail}" if tail else "it printed nothing")
+        )
 
     def run(self) -> RunResult:
         """Run the scenario to its end, a run error, or a signal; always finishes the recording."""
@@ -668,7 +685,8 @@ class Runner:
                 self.controller_spec, url, cfg_path, self.controller_model
             )
         )
-        if self.key_file is not None and argv[1:3] == ["-m", "controllers.node"]:
+        self._runtime = controller_process.is_runtime(argv)
+        if self.key_file is not None and self._runtime:
             argv += ["--signing-key", str(self.key_file)]
         cfg = controller_process.config_for(
             self.sc,
@@ -728,7 +746,7 @@ class Runner:
                     self.log("info", f"external unit under test on {self.link.describe()}")
                 else:
                     self.log("info", f"controller: {shlex.join(argv)} (pid {pid}) on {self.link.describe()}")
-                run_error = self._connect(clock)
+                run_error = self._connect(clock, log_path)
                 if run_error is None:
                     if self.on_start is not None:
                         self.on_start(
@@ -773,6 +791,8 @@ class Runner:
             self.proc.pid if self.proc else -1,
             self.link.stats.as_dict(),
             self.loop_wall_s,
+            self.startup_heartbeat_s,
+            self.startup_first_tick_s,
         )
 
     def _open_link(self) -> tuple[MavlinkEndpoint | SerialLink, str]:
@@ -832,6 +852,7 @@ class Runner:
         assert self.link is not None
         end_us = int(round(self.sc.duration_s * 1e6))
         clock.start()
+        self.startup_first_tick_s = process_age_s()
         self._answer_wall = time.monotonic()
         loop_start = time.monotonic()
         try:
@@ -1081,6 +1102,8 @@ class Runner:
                 "checks": json.dumps([r.as_dict() for r in v.checks]),
                 "link_stats": json.dumps(self.link.stats.as_dict() if self.link else {}),
                 "sim_time_s": f"{t / 1e6:.6f}",
+                "startup_heartbeat_s": f"{self.startup_heartbeat_s:.3f}",
+                "startup_first_tick_s": f"{self.startup_first_tick_s:.3f}",
             },
         )
         log_path = rec.path.with_suffix(".controller.log")

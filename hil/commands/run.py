@@ -17,6 +17,7 @@ from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from hil.runner import RunResult, StartInfo
+    from hil.suite import SuiteEntry
 
 __all__ = ["register"]
 
@@ -43,6 +44,8 @@ def _print_result(console: Console, res: RunResult) -> None:
         f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, "
         f"real-time factor {_rtf(res.sim_time_s, res.loop_wall_s)} "
         f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
+        f"start-up: controller HEARTBEAT {res.startup_heartbeat_s:.2f} s after its start, first tick "
+        f"{res.startup_first_tick_s:.2f} s after hil started\n"
         f"recording: {res.recording}"
     )
 
@@ -135,7 +138,23 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
 
 
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
-    """Validate every scenario file first, then run them; the exit code is the worst verdict's."""
+    """Validate every scenario file first, then run them; the exit code is the worst verdict's.
+
+    Ctrl-C: a run under way ends with its "interrupted" verdict (exit 1) and no further scenario starts;
+    before any run started (imports, validation, building the plant) it is exit 2 with one line."""
+    started: list[bool] = []  # appended to when the first run starts
+    from hil.startup import interrupted
+
+    try:
+        return _cmd_run(args, console, started)
+    except (KeyboardInterrupt, ImportError) as exc:
+        if not interrupted(exc):
+            raise
+        sys.stderr.write("interrupted\n")
+        return 1 if started else 2
+
+
+def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) -> int:
     paths: list[Path] = []
     for p in args.scenarios:
         path = Path(p)
@@ -160,6 +179,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
                 console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
                 prog.advance(e.passed, e.scenario)
 
+            started.append(True)
             entries = run_parallel(
                 scenarios,
                 args.jobs,
@@ -178,8 +198,11 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     else:
         for path, sc in scenarios:
             res = _run_one(args, console, path, sc)
+            started.append(True)
             _print_result(console, res)
             entries.append(SuiteEntry.from_result(path, res))
+            if res.verdict.reason.startswith("interrupted"):
+                break  # Ctrl-C stops the whole command, not only the run it came in
     wall = time.monotonic() - wall0
     if len(entries) > 1:
         t = Table(title="summary")

@@ -27,8 +27,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from hil.links.can import DEFAULT_GROUP, check_group
-from hil.links.link import parse_url
+# hil.links.can (python-can, cantools: ~1 s) is imported inside the two functions that need it, so a
+# scenario loads without it.
 
 CHANNELS = ("attitude", "imu", "mocap", "tactile")
 #: Tactile older than this (sim s) is "contact unknown", which the node treats as no contact.
@@ -59,7 +59,10 @@ class CanBusCfg(_Model):
     @model_validator(mode="after")
     def _group(self) -> CanBusCfg:
         if self.interface == "udp_multicast":
-            check_group(self.channel if self.channel is not None else DEFAULT_GROUP)
+            if self.channel is not None:  # the default group is valid: the model's default skips the import
+                from hil.links.can import check_group
+
+                check_group(self.channel)
         elif self.port:
             raise ValueError(f"port is for udp_multicast only (interface {self.interface})")
         return self
@@ -68,6 +71,8 @@ class CanBusCfg(_Model):
         """The channel with the interface's default filled in."""
         if self.channel is not None:
             return self.channel
+        from hil.links.can import DEFAULT_GROUP
+
         return {"udp_multicast": DEFAULT_GROUP, "virtual": "aerial-hil", "socketcan": "vcan0"}[self.interface]
 
 
@@ -84,6 +89,8 @@ class LinksCfg(_Model):
     @field_validator("mavlink")
     @classmethod
     def _url(cls, v: str) -> str:
+        from hil.links.link import parse_url  # pymavlink (~0.1 s): only for a scenario that names a URL
+
         parse_url(v)
         return v
 
