@@ -28,6 +28,10 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         if done.returncode != 0:
             return 1
         result = json.loads(done.stdout)
+    elif args.what == "campaign":
+        from hil.campaign.bench import bench_campaign
+
+        result = bench_campaign(Path(args.scenario), args.runs, args.jobs)
     elif args.what == "mutants":
         from hil.mutants import bench_mutants
 
@@ -80,9 +84,11 @@ def _emit(args: argparse.Namespace, console: Console, result: dict[str, Any]) ->
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
     b = sub.add_parser(
-        "bench", help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants'"
+        "bench",
+        help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants', "
+        "'campaign' (warm vs cold runs/min)",
     )
-    b.add_argument("what", choices=("controller", "run", "mutants"))
+    b.add_argument("what", choices=("controller", "run", "mutants", "campaign"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
@@ -91,6 +97,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
     b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
     b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
+    b.add_argument("--runs", type=int, default=6, help="campaign: seeds run each way")
+    b.add_argument("--jobs", type=int, default=1, help="campaign: runs at once, each way")
     b.add_argument("--repeat", type=int, default=5, help="run: repeats for the median real-time factor")
     b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
     b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")

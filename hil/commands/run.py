@@ -110,25 +110,6 @@ def _announce(info: StartInfo) -> None:
     sys.stdout.flush()
 
 
-def _passthrough(args: argparse.Namespace) -> list[str]:
-    """The flags every parallel ``hil run`` gets (each binds its own ports: a fixed GCS port is refused)."""
-    out = ["--out", args.out]
-    for flag, value in (
-        ("--seed", args.seed),
-        ("--clock", args.clock),
-        ("--controller", args.controller),
-        ("--profile", args.profile),
-        ("--gcs-port", args.gcs_port),
-        ("--gcs-wait", args.gcs_wait),
-        ("--link", args.link),
-        ("--signing-key", args.signing_key),
-        ("--peer", args.peer),
-    ):
-        if value is not None:
-            out += [flag, str(value)]
-    return out
-
-
 def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]]) -> None:
     """Flag values argparse's types let through; InputError (exit 2, one line) for the first bad one."""
     if args.seed is not None and not 0 <= args.seed <= 2**63 - 1:
@@ -189,13 +170,31 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
     wall0 = time.monotonic()
     entries: list[SuiteEntry] = []
     if args.jobs > 1 and len(scenarios) > 1:
+        from hil.progress import RunProgress
 
-        def done(e: SuiteEntry) -> None:
-            mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
-            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
+        with RunProgress(console, len(scenarios), "suite", quiet=args.quiet) as prog:
 
-        started.append(True)
-        entries = run_parallel(paths, args.jobs, _passthrough(args), done)
+            def done(e: SuiteEntry) -> None:
+                mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
+                console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
+                prog.advance(e.passed, e.scenario)
+
+            started.append(True)
+            entries = run_parallel(
+                scenarios,
+                args.jobs,
+                Path(args.out),
+                seed=args.seed,
+                clock_mode=args.clock,
+                controller=args.controller,
+                link=args.link,
+                signing_key=args.signing_key,
+                peer=args.peer,
+                profile=args.profile,
+                gcs_port=args.gcs_port,
+                gcs_wait_s=args.gcs_wait,
+                on_done=done,
+            )
     else:
         for path, sc in scenarios:
             res = _run_one(args, console, path, sc)
@@ -248,7 +247,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
-        "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
+        "--jobs", "-j", type=int, default=1, help="run N scenarios at once on N warm worker processes"
     )
     r.add_argument(
         "--gcs-port",
