@@ -210,6 +210,7 @@ def checks_md() -> str:
 def faults_md() -> str:
     """docs/faults.md: targets, types per target family, triggers, ends and each type's params."""
     from faults import spec
+    from hil import gcs
 
     kinds = "\n".join(
         f"| {kind} | {', '.join(f'`{t}`' for t in ts if spec.target_kind(t) == kind)} | "
@@ -241,6 +242,10 @@ def faults_md() -> str:
         + triggers
         + "\n## Ends (`end.kind`)\n\n"
         + ends
+        + "\n## Runtime injection: the ground-station endpoint\n\n"
+        + _page(gcs)
+        + "\n\n`hil inject SENSOR_VIO OFF --connect udpout://127.0.0.1:PORT` sends it with MAVSDK's "
+        "Failure plugin; `hil inject SENSOR_VIO OK` ends it.\n"
     )
 
 
