@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from faults.base import RunView
 from hil.record import topics
+
+if TYPE_CHECKING:  # faults.base imports numpy; the scenario model (ExcitationCfg) loads without it
+    from faults.base import RunView
 
 Axis = Literal["roll", "pitch", "yaw"]
 AXES: tuple[Axis, ...] = ("roll", "pitch", "yaw")

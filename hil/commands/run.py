@@ -17,6 +17,7 @@ from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from hil.runner import RunResult, StartInfo
+    from hil.suite import SuiteEntry
 
 __all__ = ["register"]
 
@@ -43,6 +44,8 @@ def _print_result(console: Console, res: RunResult) -> None:
         f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, "
         f"real-time factor {_rtf(res.sim_time_s, res.loop_wall_s)} "
         f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
+        f"start-up: controller HEARTBEAT {res.startup_heartbeat_s:.2f} s after its start, first tick "
+        f"{res.startup_first_tick_s:.2f} s after hil started\n"
         f"recording: {res.recording}"
     )
 
@@ -107,25 +110,6 @@ def _announce(info: StartInfo) -> None:
     sys.stdout.flush()
 
 
-def _passthrough(args: argparse.Namespace) -> list[str]:
-    """The flags every parallel ``hil run`` gets (each binds its own ports: a fixed GCS port is refused)."""
-    out = ["--out", args.out]
-    for flag, value in (
-        ("--seed", args.seed),
-        ("--clock", args.clock),
-        ("--controller", args.controller),
-        ("--profile", args.profile),
-        ("--gcs-port", args.gcs_port),
-        ("--gcs-wait", args.gcs_wait),
-        ("--link", args.link),
-        ("--signing-key", args.signing_key),
-        ("--peer", args.peer),
-    ):
-        if value is not None:
-            out += [flag, str(value)]
-    return out
-
-
 def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]]) -> None:
     """Flag values argparse's types let through; InputError (exit 2, one line) for the first bad one."""
     if args.seed is not None and not 0 <= args.seed <= 2**63 - 1:
@@ -154,7 +138,23 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
 
 
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
-    """Validate every scenario file first, then run them; the exit code is the worst verdict's."""
+    """Validate every scenario file first, then run them; the exit code is the worst verdict's.
+
+    Ctrl-C: a run under way ends with its "interrupted" verdict (exit 1) and no further scenario starts;
+    before any run started (imports, validation, building the plant) it is exit 2 with one line."""
+    started: list[bool] = []  # appended to when the first run starts
+    from hil.startup import interrupted
+
+    try:
+        return _cmd_run(args, console, started)
+    except (KeyboardInterrupt, ImportError) as exc:
+        if not interrupted(exc):
+            raise
+        sys.stderr.write("interrupted\n")
+        return 1 if started else 2
+
+
+def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) -> int:
     paths: list[Path] = []
     for p in args.scenarios:
         path = Path(p)
@@ -170,17 +170,39 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
     wall0 = time.monotonic()
     entries: list[SuiteEntry] = []
     if args.jobs > 1 and len(scenarios) > 1:
+        from hil.progress import RunProgress
 
-        def done(e: SuiteEntry) -> None:
-            mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
-            console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
+        with RunProgress(console, len(scenarios), "suite", quiet=args.quiet) as prog:
 
-        entries = run_parallel(paths, args.jobs, _passthrough(args), done)
+            def done(e: SuiteEntry) -> None:
+                mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
+                console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
+                prog.advance(e.passed, e.scenario)
+
+            started.append(True)
+            entries = run_parallel(
+                scenarios,
+                args.jobs,
+                Path(args.out),
+                seed=args.seed,
+                clock_mode=args.clock,
+                controller=args.controller,
+                link=args.link,
+                signing_key=args.signing_key,
+                peer=args.peer,
+                profile=args.profile,
+                gcs_port=args.gcs_port,
+                gcs_wait_s=args.gcs_wait,
+                on_done=done,
+            )
     else:
         for path, sc in scenarios:
             res = _run_one(args, console, path, sc)
+            started.append(True)
             _print_result(console, res)
             entries.append(SuiteEntry.from_result(path, res))
+            if res.verdict.reason.startswith("interrupted"):
+                break  # Ctrl-C stops the whole command, not only the run it came in
     wall = time.monotonic() - wall0
     if len(entries) > 1:
         t = Table(title="summary")
@@ -225,7 +247,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
-        "--jobs", "-j", type=int, default=1, help="run N scenarios at once, each in its own process"
+        "--jobs", "-j", type=int, default=1, help="run N scenarios at once on N warm worker processes"
     )
     r.add_argument(
         "--gcs-port",
