@@ -56,11 +56,10 @@ def main(argv: list[str] | None = None) -> int:
                 passed += res.verdict.passed
                 gap = max(gap, m.get("no_rebound", math.nan))
                 force = min(force, m.get("min_force_in_contact", math.nan))
-                print(f"mocap x{mocap:g} imu x{imu:g} seed {seed}: {res.verdict.reason}", file=sys.stderr)
+                sys.stderr.write(f"mocap x{mocap:g} imu x{imu:g} seed {seed}: {res.verdict.reason}\n")
             rows.append(f"| {mocap:g}x | {imu:g}x | {passed}/{len(seeds)} | {gap * 1e3:.1f} | {force:.3f} |")
-    print("| mocap noise | IMU noise | pass | worst gap (mm) | lowest force in contact (N) |")
-    print("|---|---|---|---|---|")
-    print("\n".join(rows))
+    head = "| mocap noise | IMU noise | pass | worst gap (mm) | lowest force in contact (N) |\n|---|---|---|---|---|"
+    sys.stdout.write("\n".join([head, *rows]) + "\n")
     return 0
 
 

@@ -211,8 +211,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--states", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--verify", type=int, default=0)
+    p.add_argument("--c", action="store_true", help="the exported C library: times and agreement")
+    p.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
     args = p.parse_args(argv)
-    progress = StageProgress(N_STAGES + (1 if args.verify else 0))
+    progress = StageProgress(N_STAGES + (1 if args.verify else 0) + (1 if args.c else 0))
     try:
         result = bench_online(args.states, args.seed, progress=progress)
         if args.verify:
@@ -220,6 +222,11 @@ def main(argv: list[str] | None = None) -> int:
 
             progress(f"verify explicit vs online ({args.verify} states)")
             result["verify"] = verify_explicit(args.verify, args.seed)
+        if args.c:
+            from controllers.hybrid.bench_c import bench_c
+
+            progress("exported C library")
+            result["c"] = bench_c(args.states, args.verify, args.seed, args.float32)
     finally:
         progress.close()
     sys.stdout.write(json.dumps(result) + "\n")

@@ -21,12 +21,17 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         import subprocess
 
         argv = ["--states", str(args.states), "--seed", str(args.seed), "--verify", str(args.verify)]
+        argv += (["--c"] if args.c else []) + (["--float32"] if args.float32 else [])
         done = subprocess.run(
             [sys.executable, "-m", "controllers.hybrid.bench", *argv], stdout=subprocess.PIPE, text=True
         )
         if done.returncode != 0:
             return 1
         result = json.loads(done.stdout)
+    elif args.what == "campaign":
+        from hil.campaign.bench import bench_campaign
+
+        result = bench_campaign(Path(args.scenario), args.runs, args.jobs)
     elif args.what == "mutants":
         from hil.mutants import bench_mutants
 
@@ -37,21 +42,34 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         _emit(args, console, result)
         return 1 if bad else 0
     else:
-        from hil.runner import run
-        from hil.scenario import load_scenario
+        from hil.bench_run import bench_run, summary_rows
 
-        sc = load_scenario(args.scenario)
-        res = run(
-            sc, Path(args.out), seed=args.seed, controller=args.controller, scenario_path=Path(args.scenario)
+        result = bench_run(
+            Path(args.scenario),
+            Path(args.out),
+            repeats=args.repeat,
+            seed=args.seed,
+            controller=args.controller,
         )
-        result = {
-            "scenario": res.scenario,
-            "passed": res.verdict.passed,
-            "sim_time_s": res.sim_time_s,
-            "wall_time_s": res.wall_time_s,
-            "loop_wall_s": res.loop_wall_s,
-            "realtime_factor": res.realtime_factor,
-        }
+        if not args.json:
+            from rich.table import Table
+
+            t = Table(title=f"{args.scenario}: wall time per control tick by stage (one instrumented run)")
+            for col in ("stage", "ms/tick", "share"):
+                t.add_column(col)
+            for row in summary_rows(result):
+                t.add_row(*row)
+            console.print(t)
+            ref = result["machine_reference"]
+            console.print(
+                f"real-time factor, median of {args.repeat}: loop {result['loop_realtime_factor_median']:.1f}x, "
+                f"whole run {result['command_realtime_factor_median']:.1f}x; reference: python loop "
+                f"{ref['python_loop_s']:.3f} s, MuJoCo 5000 steps {ref['mujoco_5000_steps_s']:.3f} s, "
+                f"load {ref['loadavg_1min']:.1f}\n"
+                f"start-up (first run): controller HEARTBEAT {result['startup_heartbeat_s']:.2f} s after its "
+                f"start, first tick {result['startup_first_tick_s']:.2f} s after hil started"
+            )
+            return 0 if result["passed"] else 1
     _emit(args, console, result)
     return 0
 
@@ -66,15 +84,22 @@ def _emit(args: argparse.Namespace, console: Console, result: dict[str, Any]) ->
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
     b = sub.add_parser(
-        "bench", help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants'"
+        "bench",
+        help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants', "
+        "'campaign' (warm vs cold runs/min)",
     )
-    b.add_argument("what", choices=("controller", "run", "mutants"))
+    b.add_argument("what", choices=("controller", "run", "mutants", "campaign"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
+    b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
+    b.add_argument("--runs", type=int, default=6, help="campaign: seeds run each way")
+    b.add_argument("--jobs", type=int, default=1, help="campaign: runs at once, each way")
+    b.add_argument("--repeat", type=int, default=5, help="run: repeats for the median real-time factor")
     b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
     b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
     b.add_argument("--run", type=int, default=20, help="mutants: how many that load are also run")
