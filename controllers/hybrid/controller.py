@@ -132,11 +132,12 @@ class HybridOnline:
         So once the MPC's plan docks within TOUCHDOWN_STEPS samples (or, on a tick without a feasible
         sequence, the last docking plan's touch is that close), the input comes from the PI mode's MPC at
         the pinned state (x = xdot = 0, staying in contact): the vehicle presses towards the surface with
-        the force pitch and touches pushing. It also begins, while approaching, once the estimated gap
-        is within ``sigma_x`` (the estimate's 1-sigma, m) and that is more than those samples' travel: with mocap lost the gap is dead-reckoned and can
-        be off by more than the last samples cover (dock_position_loss with mocap noise 5x, IMU noise 3x,
-        seed 1: touched at theta = +0.033 rad while the estimate was 17 mm off and still braking, then 6.3 mm
-        of lift-off). It ends on contact (the guard map's PI), after one horizon
+        the force pitch and touches pushing. It also begins, while approaching, once the estimated gap is
+        within ``sigma_x`` (the estimate's 1-sigma, m) and that exceeds those samples' travel: with mocap
+        lost the gap is dead-reckoned and can be off by more than the last samples cover (measured on
+        dock_position_loss with mocap noise 5x, IMU noise 3x, seed 1: the plan was still braking, all FF,
+        while the estimate was 17 mm short; the pad touched at theta = +0.033 rad, lifted off 6.3 mm, and
+        rule (11) failed at 0.145 N). It ends on contact (the guard map's PI), after one horizon
         without it, or when the tactile input is stale (contact unknown: no pressing on a guess).
         """
         N = self.model.N
