@@ -101,6 +101,7 @@ class HybridOnline:
         self._stay_in_contact = self.lon.sequences.index(tuple([Mode.PI] * self.model.N))
         self._dock_plan: tuple[int, int] | None = None
         self._touchdown: int | None = None
+        self._touchdown_unsure = False  # the touch-down began on the estimate's uncertainty (sigma_x)
         self._tick = 0
         self.n_touchdown = 0  # ticks spent in the touch-down
 
@@ -145,8 +146,13 @@ class HybridOnline:
             self._touchdown = None
             self._dock_plan = None
             return False
-        if self._touchdown is not None and self._tick - self._touchdown >= N:
-            self._touchdown = None  # no contact within a horizon: the estimate was off, plan afresh
+        unsure = sigma_x > 0.0 and -float(x_lon[0]) <= sigma_x  # the surface may be here already
+        # No contact within a horizon: the estimate was off, plan afresh; but not while a touch-down begun
+        # on the estimate's uncertainty is still within it (the estimate, clamped at the surface, would
+        # plan a hover there and the pad would meet the wall level and unsettled).
+        expired = self._touchdown is not None and self._tick - self._touchdown >= N
+        if expired and not (self._touchdown_unsure and unsure):
+            self._touchdown = None
         if s_lon.feasible:
             k = sum(1 for q in s_lon.sequence if q is Mode.FF) if is_docking_form(s_lon.sequence) else N
             self._dock_plan = (self._tick, k) if 1 <= k < N else None
@@ -158,8 +164,10 @@ class HybridOnline:
         # (a mocap blackout), and the surface may already be there. With mocap the window is wider than
         # sigma_x and this never fires: the docking plan times the touch as before.
         travel = float(x_lon[1]) * TOUCHDOWN_STEPS * self.model.Ts
-        if self._touchdown is None and 0.0 < travel < sigma_x and -float(x_lon[0]) <= sigma_x:
-            self._touchdown = self._tick
+        if self._touchdown is None:
+            self._touchdown_unsure = 0.0 < travel < sigma_x and unsure
+            if self._touchdown_unsure:
+                self._touchdown = self._tick
         return self._touchdown is not None
 
     def predict_delay(self, sub: str, x: np.ndarray, mode: Mode) -> np.ndarray:
