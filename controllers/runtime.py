@@ -16,6 +16,7 @@ import logging
 import math
 import os
 import signal
+import socket
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -71,8 +72,15 @@ def open_link(url: str, key_file: str | None = None) -> Link:
     link: Link
     if u.scheme == "udp":
         bind = "::1" if ":" in u.host else LOOPBACK
+        harness = _address(u.host, u.port)
+        # Only the harness drives the controller: a stranger's SYSTEM_TIME would make it answer ticks
+        # that were never sent, and its sensor frames would steer the estimate (found by hil.fuzz).
         link = MavlinkEndpoint(
-            protocol.PLANT_SYSTEM, protocol.CONTROLLER_COMPONENT, (bind, 0), remote=(u.host, u.port)
+            protocol.PLANT_SYSTEM,
+            protocol.CONTROLLER_COMPONENT,
+            (bind, 0),
+            remote=(u.host, u.port),
+            accept=lambda addr: addr == harness,
         )
     else:
         try:
@@ -82,6 +90,15 @@ def open_link(url: str, key_file: str | None = None) -> Link:
     if key_file:
         link.set_key(load_key(key_file), signing_timestamp(), link_id=1)  # type: ignore[attr-defined]
     return link
+
+
+def _address(host: str, port: int) -> tuple[str, int]:
+    """``host:port`` as a received datagram's source reads (``localhost`` resolved to its address)."""
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except OSError:
+        return (host, port)
+    return (str(info[0][4][0]), port)
 
 
 def _f32(v: float) -> float:
@@ -251,6 +268,7 @@ class Runtime:
             "rejected_frames": self.rejected
             + self.est.rejected
             + self.link.stats.rx_bad
+            + self.link.stats.rx_refused
             + (self.can.rejected if self.can is not None else 0),
             "tactile_age_s": min(self.est.tactile_age_s(), 1e6),
             **{f"tactile_{pad}": force for pad, force in self.est.touch.items()},
