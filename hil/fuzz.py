@@ -282,16 +282,16 @@ def fuzz_run(
     sc = load_scenario(scenario_path)
     port = _free_port()
     attack = None if mix is None else Attack(port, mix, seed, int(sc.duration_s * 1000), n)
-    roles: dict[int, str] = {}
+    roles: dict[str, str] = {}
 
     def on_start(info: StartInfo) -> None:
-        roles[info.plant_port] = "plant"
+        roles[str(info.plant_port)] = "plant"
         if info.controller_addr is not None:
-            roles[info.controller_addr[1]] = "controller"
+            roles[str(info.controller_addr[1])] = "controller"
         if info.gcs_port is not None:
-            roles[info.gcs_port] = "gcs"
+            roles[str(info.gcs_port)] = "gcs"
         if attack is not None:
-            attack.go(list(roles))
+            attack.go([int(p) for p in roles])
 
     runner = Runner(
         sc,
@@ -309,7 +309,7 @@ def fuzz_run(
         res = runner.run()
     except Exception as exc:  # the harness must not raise: a report, not a traceback
         harness_ok = False
-        verdict, passed, code = f"harness raised {type(exc).__name__}: {exc}", False, 1
+        verdict = f"harness raised {type(exc).__name__}: {exc}"
     finally:
         got = attack.stop() if attack is not None else {}
     rep = AttackReport(sc.name, mix, n if mix else 0, False, "", 1)
@@ -318,14 +318,16 @@ def fuzz_run(
         return rep
     v = res.verdict
     rep.passed, rep.verdict, rep.exit_code = v.passed, v.reason, v.exit_code
-    rep.sent = {roles.get(int(p), p): c for p, c in got.get("sent", {}).items()}
+    rep.sent = {roles.get(p, p): c for p, c in got.get("sent", {}).items()}
     rep.prestart_heartbeats = int(got.get("prestart_heartbeats", 0))
-    st = res.link_stats
+    st: dict[str, Any] = dict(res.link_stats)
     rep.plant_refused = int(st.get("rx_refused", 0))
     rep.plant_over_budget = int(st.get("rx_over_budget", 0))
     if attack is not None:
         rep.plant_refused_from_attacker = int(st.get("refused_by_source", {}).get(attack.source, 0))
-    run = load(res.recording, ["/ctrl/internal", "/bus/mavlink/raw", "/bus/mavlink/COMMAND_ACK", topics.VERDICT])
+    run = load(
+        res.recording, ["/ctrl/internal", "/bus/mavlink/raw", "/bus/mavlink/COMMAND_ACK", topics.VERDICT]
+    )
     topic = run.topics.get
     internals = topic("/ctrl/internal")
     rows = internals.json() if internals is not None else []

@@ -1,5 +1,6 @@
 """``hil bench``: controller solve times (``controller``), one scenario's speed (``run``), scenario mutants
-(``mutants``: tracebacks, hangs, false PASSes of hostile scenario variations), as JSON."""
+(``mutants``: tracebacks, hangs, false PASSes of hostile scenario variations), live runs under a datagram
+attack (``fuzz``, see hil.fuzz), as JSON."""
 
 from __future__ import annotations
 
@@ -36,6 +37,15 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         bad = t["tracebacks"] + t["hangs"] + t["multi_line_errors"] + t["run_errors"] + t["false_passes"]
         _emit(args, console, result)
         return 1 if bad else 0
+    elif args.what == "fuzz":
+        from hil.fuzz import bench_fuzz
+
+        paths = [Path(p) for p in args.fuzz_scenarios]
+        result = bench_fuzz(
+            paths, args.datagrams, Path(args.out) / "fuzz", args.seed, duration_s=args.duration_s
+        )
+        _emit(args, console, result)
+        return 0 if result["ok"] else 1
     else:
         from hil.runner import run
         from hil.scenario import load_scenario
@@ -66,9 +76,10 @@ def _emit(args: argparse.Namespace, console: Console, result: dict[str, Any]) ->
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
     b = sub.add_parser(
-        "bench", help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants'"
+        "bench",
+        help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants', 'fuzz'",
     )
-    b.add_argument("what", choices=("controller", "run", "mutants"))
+    b.add_argument("what", choices=("controller", "run", "mutants", "fuzz"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
@@ -79,5 +90,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
     b.add_argument("--run", type=int, default=20, help="mutants: how many that load are also run")
     b.add_argument("--run-s", type=float, default=1.0, help="mutants: sim seconds of each run")
+    b.add_argument("--datagrams", type=int, default=10_000, help="fuzz: datagrams to each of the three ports")
+    b.add_argument(
+        "--fuzz-scenarios",
+        nargs="+",
+        default=["scenarios/hover.yaml", "scenarios/dock_wall.yaml"],
+        help="fuzz: the scenarios run under attack",
+    )
+    b.add_argument("--duration-s", type=float, help="fuzz: override the scenarios' duration_s (s)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
