@@ -12,10 +12,12 @@ from rich.console import Console
 from rich.table import Table
 
 from hil.errors import InputError
+from hil.px4.autopilot import check_profile
 from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from hil.runner import RunResult, StartInfo
+    from hil.suite import SuiteEntry
 
 __all__ = ["register"]
 
@@ -42,6 +44,8 @@ def _print_result(console: Console, res: RunResult) -> None:
         f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, "
         f"real-time factor {_rtf(res.sim_time_s, res.loop_wall_s)} "
         f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
+        f"start-up: controller HEARTBEAT {res.startup_heartbeat_s:.2f} s after its start, first tick "
+        f"{res.startup_first_tick_s:.2f} s after hil started\n"
         f"recording: {res.recording}"
     )
 
@@ -79,6 +83,7 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             seed=args.seed,
             clock_mode=args.clock,
             controller=args.controller,
+            profile=args.profile,
             scenario_path=path,
             on_progress=progress,
             gcs_port=args.gcs_port,
@@ -112,6 +117,7 @@ def _passthrough(args: argparse.Namespace) -> list[str]:
         ("--seed", args.seed),
         ("--clock", args.clock),
         ("--controller", args.controller),
+        ("--profile", args.profile),
         ("--gcs-port", args.gcs_port),
         ("--gcs-wait", args.gcs_wait),
         ("--link", args.link),
@@ -151,12 +157,32 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
 
 
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
-    """Validate every scenario file first, then run them; the exit code is the worst verdict's."""
+    """Validate every scenario file first, then run them; the exit code is the worst verdict's.
+
+    Ctrl-C: a run under way ends with its "interrupted" verdict (exit 1) and no further scenario starts;
+    before any run started (imports, validation, building the plant) it is exit 2 with one line."""
+    started: list[bool] = []  # appended to when the first run starts
+    from hil.startup import interrupted
+
+    try:
+        return _cmd_run(args, console, started)
+    except (KeyboardInterrupt, ImportError) as exc:
+        if not interrupted(exc):
+            raise
+        sys.stderr.write("interrupted\n")
+        return 1 if started else 2
+
+
+def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) -> int:
     paths: list[Path] = []
     for p in args.scenarios:
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
     scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    for path, sc in scenarios:
+        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
+        if why is not None:
+            raise InputError(f"{path}: {why}")
     _check_flags(args, scenarios)
     from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
@@ -168,12 +194,16 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
             mark = "[green]PASS[/]" if e.passed else "[red]FAIL[/]"
             console.print(f"{mark} {e.scenario}: {e.reason} (RTF {_rtf(e.sim_time_s, e.wall_time_s)})")
 
+        started.append(True)
         entries = run_parallel(paths, args.jobs, _passthrough(args), done)
     else:
         for path, sc in scenarios:
             res = _run_one(args, console, path, sc)
+            started.append(True)
             _print_result(console, res)
             entries.append(SuiteEntry.from_result(path, res))
+            if res.verdict.reason.startswith("interrupted"):
+                break  # Ctrl-C stops the whole command, not only the run it came in
     wall = time.monotonic() - wall0
     if len(entries) > 1:
         t = Table(title="summary")
@@ -212,6 +242,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--controller",
         help="a registered law (baseline, hybrid-online, hybrid-explicit, or one a package adds), "
         "module:Class, a command line, or external (no process: the unit under test is on the link)",
+    )
+    r.add_argument(
+        "--profile", help="link profile: native (default, lockstep protocol) or px4-offboard (hil.px4)"
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
