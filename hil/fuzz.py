@@ -37,6 +37,7 @@ from hil.links.mavlink import MavlinkCodec
 
 __all__ = [
     "MIXES",
+    "PORTS",
     "Attack",
     "AttackReport",
     "bench_fuzz",
@@ -46,6 +47,7 @@ __all__ = [
 ]
 
 MIXES = ("spoof", "hostile")
+PORTS = ("plant", "controller", "gcs")
 LOOPBACK = "127.0.0.1"
 POOL = 4096  # distinct datagrams per mix and seed; the attack cycles through them
 _HEARTBEAT_PERIOD_S = 0.001  # pre-start HEARTBEATs to the plant's port, until the run has started
@@ -224,6 +226,7 @@ class AttackReport:
 
     scenario: str
     mix: str | None
+    targets: list[str]
     datagrams_per_port: int
     passed: bool
     verdict: str
@@ -241,6 +244,7 @@ class AttackReport:
     harness_survived: bool = True  # the run returned a verdict and the recording has it
     controller_survived: bool = True  # no controller exit/error verdict, no traceback in its log
     truth_identical: bool | None = None  # /sim/truth/* byte-identical to the unattacked run
+    truth_prefix_identical: bool | None = None  # ... up to where this run ended ("link flooded")
     recording_bytes: int = 0
     recording: str = ""
 
@@ -272,9 +276,12 @@ def fuzz_run(
     n: int,
     seed: int = 0,
     controller: str | None = None,
+    targets: tuple[str, ...] = PORTS,
 ) -> AttackReport:
     """Run ``scenario_path`` once, under ``n`` datagrams of ``mix`` to each of its three ports (None: no
-    attack, with the same ground-station endpoint so that only the attack differs)."""
+        attack, with the same ground-station endpoint so that only the attack differs). ``targets``: which of
+    the ports ("plant", "controller", "gcs") get the N datagrams (the plant always gets the pre-start
+    HEARTBEATs)."""
     from hil.record import load, topics
     from hil.runner import Runner, StartInfo
     from hil.scenario import load_scenario
@@ -291,7 +298,7 @@ def fuzz_run(
         if info.gcs_port is not None:
             roles[str(info.gcs_port)] = "gcs"
         if attack is not None:
-            attack.go([int(p) for p in roles])
+            attack.go([int(p) for p, role in roles.items() if role in targets])
 
     runner = Runner(
         sc,
@@ -312,7 +319,7 @@ def fuzz_run(
         verdict = f"harness raised {type(exc).__name__}: {exc}"
     finally:
         got = attack.stop() if attack is not None else {}
-    rep = AttackReport(sc.name, mix, n if mix else 0, False, "", 1)
+    rep = AttackReport(sc.name, mix, list(targets) if mix else [], n if mix else 0, False, "", 1)
     if res is None:
         rep.verdict, rep.harness_survived = verdict, harness_ok
         return rep
@@ -372,34 +379,48 @@ def bench_fuzz(
     mixes: tuple[str, ...] = MIXES,
     duration_s: float | None = None,
     on_report: Callable[[AttackReport], None] | None = None,
+    target_sets: list[tuple[str, ...]] | None = None,
 ) -> dict[str, Any]:
-    """Each scenario unattacked, then under each mix (``n`` datagrams to each port); the figures.
+    """Each scenario unattacked, then under each mix with ``n`` datagrams to each port alone and to all
+    three at once (or ``target_sets``); the figures.
 
-    ``ok``: every attacked run survived (harness and controller), ended PASS or "link flooded", and the
-    spoof runs' truth topics are byte-identical to the unattacked run's.
+    ``ok``: every attacked run survived (harness and controller) and ended PASS or "link flooded"; a spoof
+    run that passed has truth topics byte-identical to the unattacked run's, and one that ended "link
+    flooded" a byte-identical prefix of them (the flight was the same up to where the flood ended it).
     """
     runs: list[dict[str, Any]] = []
     ok = True
+    if target_sets is None:
+        target_sets = [(p,) for p in PORTS] + [PORTS]
     with tempfile.TemporaryDirectory() as tmp:
         for path in scenarios:
             sc_path = _short(path, duration_s, Path(tmp))
             clean = fuzz_run(sc_path, out / "clean", None, 0, seed)
             reference = truth_bytes(Path(clean.recording)) if clean.recording else {}
-            reps = [clean]
+            if on_report is not None:
+                on_report(clean)
+            runs.append(clean.as_dict())
             for mix in mixes:
-                rep = fuzz_run(sc_path, out / mix, mix, n, seed)
-                if rep.recording:
-                    rep.truth_identical = truth_bytes(Path(rep.recording)) == reference
-                good = (
-                    rep.harness_survived
-                    and rep.controller_survived
-                    and (rep.passed or rep.verdict.startswith("link flooded"))
-                    and (mix != "spoof" or bool(rep.truth_identical))
-                )
-                ok = ok and good
-                reps.append(rep)
-            for rep in reps:
-                if on_report is not None:
-                    on_report(rep)
-                runs.append(rep.as_dict())
+                for targets in target_sets:
+                    rep = fuzz_run(sc_path, out / mix / "+".join(targets), mix, n, seed, targets=targets)
+                    if rep.recording:
+                        got = truth_bytes(Path(rep.recording))
+                        rep.truth_identical = got == reference
+                        rep.truth_prefix_identical = set(got) == set(reference) and all(
+                            v == reference[k][: len(v)] for k, v in got.items()
+                        )
+                    flooded = rep.verdict.startswith("link flooded")
+                    good = (
+                        rep.harness_survived
+                        and rep.controller_survived
+                        and (rep.passed or flooded)
+                        and (
+                            mix != "spoof"
+                            or bool(rep.truth_identical if rep.passed else rep.truth_prefix_identical)
+                        )
+                    )
+                    ok = ok and good
+                    if on_report is not None:
+                        on_report(rep)
+                    runs.append(rep.as_dict())
     return {"datagrams_per_port": n, "seed": seed, "ok": ok, "runs": runs}

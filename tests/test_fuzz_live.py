@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from hil.fuzz import bench_fuzz, datagrams
+from hil.fuzz import PORTS, bench_fuzz, datagrams
 from tests.conftest import write_scenario
 
 pytestmark = pytest.mark.timeout(600)
@@ -21,7 +21,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """A 2 s hover unattacked, under the spoof mix and under the hostile mix (3 runs)."""
     tmp = tmp_path_factory.mktemp("fuzz")
     path = write_scenario(tmp / "hover.yaml", duration_s=2)
-    return bench_fuzz([path], N, tmp / "runs", seed=7)
+    return bench_fuzz([path], N, tmp / "runs", seed=7, target_sets=[PORTS])
 
 
 def _run(bench: dict[str, Any], mix: str | None) -> dict[str, Any]:
@@ -57,7 +57,8 @@ def test_every_port_attacked_the_harness_and_controller_survive_and_the_run_pass
 
 def test_the_spoofing_mix_leaves_the_truth_topics_byte_identical(bench: dict[str, Any]) -> None:
     assert _run(bench, None)["passed"]
-    assert _run(bench, "spoof")["truth_identical"] is True
+    spoof = _run(bench, "spoof")
+    assert spoof["truth_identical"] is True and spoof["truth_prefix_identical"] is True
     assert bench["ok"]
 
 
