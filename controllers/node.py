@@ -108,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         from controllers.hybrid.tables import build_main
 
         return build_main(rest[1:])
+    if rest and rest[0] == "export-c":
+        from controllers.hybrid.export_c import export_main
+
+        return export_main(rest[1:])
     parser = build_parser()
     args = parser.parse_args(rest)
     if not args.mavlink:

@@ -196,8 +196,12 @@ class Runner:
         signing_key: str | Path | None = None,
         peer: str | None = None,
         profile: str | None = None,
+        spawn: Callable[..., Any] | None = None,
     ) -> None:
         self.sc = scenario
+        # Starts the controller: subprocess.Popen's signature and a Popen-like result (hil.workers hands
+        # in its warm controller zygote here).
+        self.spawn: Callable[..., Any] = spawn or subprocess.Popen
         self.seed = scenario.seed if seed is None else seed
         self.mode = clock_mode or scenario.clock.mode
         self.lockstep = self.mode == "lockstep"
@@ -709,7 +713,7 @@ class Runner:
             with open(log_path, "wb") as logf:
                 env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
                 if not self.external:
-                    self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
+                    self.proc = self.spawn(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
                 pid = self.proc.pid if self.proc is not None else -1
                 rec.add_metadata(
                     "run",

@@ -22,12 +22,17 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         import subprocess
 
         argv = ["--states", str(args.states), "--seed", str(args.seed), "--verify", str(args.verify)]
+        argv += (["--c"] if args.c else []) + (["--float32"] if args.float32 else [])
         done = subprocess.run(
             [sys.executable, "-m", "controllers.hybrid.bench", *argv], stdout=subprocess.PIPE, text=True
         )
         if done.returncode != 0:
             return 1
         result = json.loads(done.stdout)
+    elif args.what == "campaign":
+        from hil.campaign.bench import bench_campaign
+
+        result = bench_campaign(Path(args.scenario), args.runs, args.jobs)
     elif args.what == "mutants":
         from hil.mutants import bench_mutants
 
@@ -90,15 +95,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``hil bench`` to the CLI."""
     b = sub.add_parser(
         "bench",
-        help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants', 'fuzz'",
+        help="benchmarks: 'controller' (solve times), 'run' (one scenario's speed), 'mutants', "
+        "'campaign' (warm vs cold runs/min), 'fuzz' (live runs under a datagram attack)",
     )
-    b.add_argument("what", choices=("controller", "run", "mutants", "fuzz"))
+    b.add_argument("what", choices=("controller", "run", "mutants", "campaign", "fuzz"))
     b.add_argument("--scenario", default="scenarios/hover.yaml")
     b.add_argument("--controller")
     b.add_argument("--out", default="runs")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--states", type=int, default=500)
     b.add_argument("--verify", type=int, default=0, help="controller: explicit vs online on N random states")
+    b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
+    b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
+    b.add_argument("--runs", type=int, default=6, help="campaign: seeds run each way")
+    b.add_argument("--jobs", type=int, default=1, help="campaign: runs at once, each way")
     b.add_argument("--repeat", type=int, default=5, help="run: repeats for the median real-time factor")
     b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
     b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
