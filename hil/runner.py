@@ -42,7 +42,7 @@ from hil.links import protocol
 from hil.links.frames import world_to_ned
 from hil.links.link import LinkUrl, load_key, parse_url, signing_timestamp
 from hil.links.model import VehicleModel
-from hil.links.peer import udp_port_owned_by
+from hil.links.peer import udp_drops, udp_port_owned_by
 from hil.links.serial import SerialLink, budget_per_tick, open_pty, open_serial
 from hil.links.udp import MavlinkEndpoint, Received, is_loopback
 from hil.mission import Mission
@@ -1043,11 +1043,15 @@ class Runner:
         st = link.stats
         extra = st.rx_refused + st.rx_over_budget - self._unwanted_at_tick
         spent = isinstance(link, MavlinkEndpoint) and link.rx_budget is not None and link.rx_budget <= 0
-        if extra < FLOOD_DATAGRAMS and not spent:
+        # a flood on the unit's own port drops the harness's tick there (its socket, not ours, is full)
+        remote = link.remote if isinstance(link, MavlinkEndpoint) else None
+        drops = udp_drops(remote[1]) if remote is not None and is_loopback(remote[0]) else None
+        if extra < FLOOD_DATAGRAMS and not spent and not drops:
             return None
         return (
             f"link flooded: {st.rx_refused} datagrams refused from {len(st.refused_by_source)} sources, "
-            f"receive budget ({RX_BUDGET_PER_TICK} datagrams a tick) {'spent' if spent else 'not spent'}, "
+            + (f"{drops} dropped by the unit's full socket, " if drops else "")
+            + f"receive budget ({RX_BUDGET_PER_TICK} datagrams a tick) {'spent' if spent else 'not spent'}, "
             f"no answer to the tick at t={t / 1e6:.3f} s within {self.sc.clock.deadline_s:g} s "
             f"(link {link.describe()})"
         )

@@ -173,3 +173,22 @@ def test_the_controller_takes_frames_only_from_the_harness_address() -> None:
         stranger.close()
         link.close()
         plant.close()
+
+
+def test_udp_drops_counts_what_a_flood_drops_on_a_full_socket() -> None:
+    # how the runner tells a flood on the controller's own port from a controller that hangs
+    from hil.links.peer import udp_drops
+
+    victim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    victim.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    victim.bind((LOOPBACK, 0))
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        port = victim.getsockname()[1]
+        assert udp_drops(port) == 0
+        for _ in range(2000):
+            sender.sendto(b"x" * 512, (LOOPBACK, port))
+        assert (udp_drops(port) or 0) > 1000
+    finally:
+        sender.close()
+        victim.close()

@@ -4,6 +4,7 @@ controller process, real UDP sockets on loopback, the recording read back."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -67,3 +68,40 @@ def test_non_finite_ground_station_commands_are_denied(bench: dict[str, Any]) ->
     assert run["gcs_bad_frames"] > 0
     assert run["gcs_acks"].get("MAV_RESULT_DENIED", 0) > 0
     assert not run["gcs_acks"].get("MAV_RESULT_ACCEPTED")  # nothing the hostile mix sends is valid
+
+
+def test_a_flood_on_the_controllers_own_port_is_link_flooded_not_an_unresponsive_controller(
+    tmp_path: Path,
+) -> None:
+    # hil bench fuzz: the kernel dropped the harness's tick on the controller's full socket, and the
+    # verdict blamed the controller ("controller unresponsive")
+    import socket
+    import sys
+
+    from hil.runner import Runner, StartInfo
+    from hil.scenario import load_scenario
+
+    fake = tmp_path / "reads_nothing.py"
+    fake.write_text(  # says hello from a socket like the runtime's, then is busy (reads nothing)
+        "import os, time\n"
+        "from hil.links import protocol\n"
+        "from hil.links.udp import MavlinkEndpoint\n"
+        "host, port = os.environ['HIL_MAVLINK_URL'].split(':')[1:]\n"
+        "ep = MavlinkEndpoint(1, 191, remote=(host, int(port)))\n"
+        "ep.send(protocol.heartbeat(191))\n"
+        "time.sleep(60)\n"
+    )
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def on_start(info: StartInfo) -> None:
+        assert info.controller_addr is not None
+        for _ in range(20_000):  # 20 MB: ten times the controller's receive buffer
+            flood.sendto(bytes(1000), ("127.0.0.1", info.controller_addr[1]))
+
+    sc = load_scenario(write_scenario(tmp_path / "h.yaml", duration_s=2, clock={"deadline_s": 0.5}))
+    try:
+        res = Runner(sc, tmp_path, controller=f"{sys.executable} {fake}", on_start=on_start).run()
+    finally:
+        flood.close()
+    assert res.verdict.reason.startswith("link flooded: "), res.verdict.reason
+    assert "dropped by the unit's full socket" in res.verdict.reason and "t=0.000 s" in res.verdict.reason

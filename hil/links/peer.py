@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["process_tree", "socket_inodes", "udp_port_owned_by"]
+__all__ = ["process_tree", "socket_inodes", "udp_drops", "udp_port_owned_by"]
 
 
 def _udp_inodes(port: int) -> set[str]:
@@ -78,3 +78,21 @@ def udp_port_owned_by(port: int, pid: int) -> bool | None:
     if not inodes:
         return False
     return any(inodes & socket_inodes(p) for p in process_tree(pid))
+
+
+def udp_drops(port: int) -> int | None:
+    """Datagrams the kernel dropped on the sockets bound to local UDP ``port`` (a full receive buffer:
+    a flood), from the ``drops`` column of /proc/net/udp (``udp6``); None when /proc cannot tell."""
+    if not os.path.exists("/proc/net/udp"):
+        return None
+    total = 0
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if len(cols) >= 13 and int(cols[1].rsplit(":", 1)[1], 16) == port:
+                total += int(cols[12])
+    return total
