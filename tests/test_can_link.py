@@ -155,8 +155,8 @@ def test_hover_with_every_sensor_channel_on_can_passes(tmp_path: Path) -> None:
 def test_can_logger_process_records_the_harness_frames_decoded_with_the_dbc(tmp_path: Path) -> None:
     port = free_udp_port()
     sc = write_scenario(
-        tmp_path / "dock_short.yaml",
-        "dock_wall_can.yaml",
+        tmp_path / "hover_short.yaml",
+        "hover.yaml",  # a 2 s dock would end before its path: the scenario model refuses it
         duration_s=2,
         checks=[],
         links={
@@ -187,7 +187,7 @@ def test_can_logger_process_records_the_harness_frames_decoded_with_the_dbc(tmp_
     assert isinstance(db, cantools.database.can.Database)
     with log_path.open() as fh:
         logged = [(f.frame_id, bytes(f.data)) for f in cantools.logreader.Parser(fh)]
-    rec = _recording(tmp_path, "dock_wall_can")
+    rec = _recording(tmp_path, "hover")
     sent = [(d["id"], base64.b64decode(d["data"])) for _, d in _raw(rec) if d["direction"] == "plant->ctrl"]
     assert len(sent) == 200 * 3 + 200 * 2  # 2 s: HIL_TIME + 2 tactile at 100 Hz, 2 mocap frames at 100 Hz
     assert logged == sent  # every frame, in order, byte for byte
