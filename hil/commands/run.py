@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -29,6 +30,11 @@ def _rtf(sim_s: float, wall_s: float) -> str:
     return f"{sim_s / wall_s:.1f}x" if sim_s > 0 and wall_s > 0 else "n/a"
 
 
+def _seconds(t: float) -> str:
+    """``1.23 s``, or ``n/a`` for a moment that never came (a controller silent from the start)."""
+    return f"{t:.2f} s" if math.isfinite(t) else "n/a"
+
+
 def _print_result(console: Console, res: RunResult) -> None:
     from hil.runner import check_table
 
@@ -44,8 +50,8 @@ def _print_result(console: Console, res: RunResult) -> None:
         f"sim {res.sim_time_s:.2f} s, loop wall {res.loop_wall_s:.2f} s, "
         f"real-time factor {_rtf(res.sim_time_s, res.loop_wall_s)} "
         f"(total wall with start-up {res.wall_time_s:.2f} s)\n"
-        f"start-up: controller HEARTBEAT {res.startup_heartbeat_s:.2f} s after its start, first tick "
-        f"{res.startup_first_tick_s:.2f} s after hil started\n"
+        f"start-up: controller HEARTBEAT {_seconds(res.startup_heartbeat_s)} after its start, first tick "
+        f"{_seconds(res.startup_first_tick_s)} after hil started\n"
         f"recording: {res.recording}"
     )
 
