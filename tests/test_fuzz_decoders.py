@@ -23,7 +23,7 @@ from controllers.baseline import Baseline
 from controllers.estimator import Estimator
 from controllers.model import VehicleModel
 from controllers.runtime import Runtime, open_link
-from hil.links import contract, protocol
+from hil.links import contract, mavlink, protocol
 from hil.links.mavlink import MavlinkCodec, _fast_decode
 from hil.links.udp import LOOPBACK, MavlinkEndpoint
 
@@ -38,15 +38,7 @@ FUZZ = settings(
 
 #: the messages the harness and the controller decode (the fast path's ids) and the ground station's
 MSG_TYPES = (
-    mavlink2.MAVLink_heartbeat_message,
-    mavlink2.MAVLink_attitude_quaternion_message,
-    mavlink2.MAVLink_highres_imu_message,
-    mavlink2.MAVLink_att_pos_mocap_message,
-    mavlink2.MAVLink_named_value_float_message,
-    mavlink2.MAVLink_set_position_target_local_ned_message,
-    mavlink2.MAVLink_system_time_message,
-    mavlink2.MAVLink_debug_float_array_message,
-    mavlink2.MAVLink_set_attitude_target_message,
+    *mavlink._FAST_TYPES,
     mavlink2.MAVLink_command_long_message,
     mavlink2.MAVLink_param_set_message,
 )

@@ -238,6 +238,26 @@ class MavlinkCodec:
         mav.seq = (mav.seq + 1) % 256
         return buf
 
+    def send_bytes(self, buf: bytes) -> bool:
+        """Queue raw bytes for the other end; False when they cannot go (the transport says why)."""
+        raise NotImplementedError
+
+    def flush(self) -> None:
+        """Write what :meth:`send_bytes` queued."""
+        raise NotImplementedError
+
+    def queue(self, msg: Any) -> bytes:
+        """Pack ``msg`` and queue it for the next :meth:`flush`; returns the bytes (empty when refused)."""
+        buf = self.pack(msg)
+        return buf if self.send_bytes(buf) else b""
+
+    def send(self, msg: Any) -> bytes:
+        """Pack and write ``msg`` now; returns the bytes (empty when refused)."""
+        buf = self.pack(msg)
+        ok = self.send_bytes(buf)
+        self.flush()
+        return buf if ok else b""
+
     def parse(self, data: bytes) -> list[Received]:
         """The frames of ``data`` (whole frames, e.g. one datagram), counted in :attr:`stats`."""
         if self.mav.signing.secret_key is None:

@@ -133,16 +133,6 @@ class SerialLink(MavlinkCodec):
         self.budget = byte_budget
         self.tick_bytes = 0
 
-    def queue(self, msg: Any) -> bytes:
-        buf = self.pack(msg)
-        return buf if self.send_bytes(buf) else b""
-
-    def send(self, msg: Any) -> bytes:
-        buf = self.pack(msg)
-        ok = self.send_bytes(buf)
-        self.flush()
-        return buf if ok else b""
-
     def send_bytes(self, buf: bytes) -> bool:
         """Queue a frame; False (and counted) when it would exceed this tick's byte budget."""
         if self.budget is not None and self.tick_bytes + len(buf) > self.budget:

@@ -16,7 +16,6 @@ import contextlib
 import select
 import socket
 from collections.abc import Callable
-from typing import Any
 
 from hil.links.mavlink import LinkStats, MavlinkCodec, Received
 
@@ -94,18 +93,6 @@ class MavlinkEndpoint(MavlinkCodec):
         """Start a tick: at most ``rx_budget`` datagrams are read until the next call (None: no cap)."""
         self.rx_budget = rx_budget
         self._checks_left = CHECKS_PER_TICK
-
-    def queue(self, msg: Any) -> bytes:
-        """Pack ``msg`` and queue it for the next :meth:`flush`; returns the bytes."""
-        buf = self.pack(msg)
-        return buf if self.send_bytes(buf) else b""
-
-    def send(self, msg: Any) -> bytes:
-        """Pack and send ``msg`` now; returns the bytes (empty when no remote is known yet)."""
-        buf = self.pack(msg)
-        ok = self.send_bytes(buf)
-        self.flush()
-        return buf if ok else b""
 
     def send_bytes(self, buf: bytes) -> bool:
         """Queue raw bytes (possibly altered by a fault) for the remote; False when there is none.
