@@ -29,7 +29,7 @@ from controllers.hybrid.automaton import Mode
 from controllers.hybrid.bench_explicit import _seq_index, _tables, envelope_cases
 from controllers.hybrid.explicit import SUBSYSTEMS, Table
 from controllers.hybrid.export_c import CFLAGS, c_compiler, export_c
-from controllers.hybrid.tables import default_table_path, header_path
+from controllers.hybrid.tables import default_table_path, filters_path, header_path
 from controllers.model import VehicleModel
 from hil.links.cbuild import compile_c, default_cache_dir, find_compiler
 
@@ -41,11 +41,19 @@ __all__ = [
     "run_c",
     "bench_c",
     "compare_c",
+    "verify_cases",
+    "VerifyCases",
     "CCompilerMissing",
 ]
 
 DRIVER = Path(__file__).with_name("c_driver.c")
 _ORDER = [f"{s}/{m.value}" for s in SUBSYSTEMS for m in (Mode.FF, Mode.PI)]
+_GENERATOR = (
+    "export_c.py",
+    "lookup_kernel.py",
+    "search_tree.py",
+    "tables.py",
+)  # what the exported arrays come from
 _REPS = 1  # calls per timed case (1: each case once, as the Python bench times it)
 
 
@@ -77,8 +85,11 @@ def build_library(
     model = VehicleModel() if model is None else model
     path = Path(table_path) if table_path else default_table_path(model.N)
     sha = json.loads(header_path(path).read_text()).get("sha256", "")
-    gen = hashlib.sha256(Path(__file__).with_name("export_c.py").read_bytes()).hexdigest()
-    key = hashlib.sha256(f"{sha}:{float32}:{gen}:{c_compiler()}".encode()).hexdigest()[:16]
+    here = Path(__file__).parent
+    gen = hashlib.sha256(b"".join((here / f).read_bytes() for f in _GENERATOR)).hexdigest()
+    fp = filters_path(path)
+    filt = hashlib.sha256(fp.read_bytes()).hexdigest() if fp.is_file() else "none"
+    key = hashlib.sha256(f"{sha}:{filt}:{float32}:{gen}:{c_compiler()}".encode()).hexdigest()[:16]
     lib = cache_dir() / f"{'f32' if float32 else 'f64'}-{key}"
     if not (lib / "obj" / "explicit_law.o").is_file():
         cache_dir().mkdir(parents=True, exist_ok=True)
@@ -177,26 +188,55 @@ def _cases(
     return cs, ref
 
 
+@dataclass
+class VerifyCases:
+    """The ``--verify`` states as driver cases and the Python kernel's answers on them (one draw serves
+    the double and the float32 library alike)."""
+
+    n_states: int
+    seed: int
+    table: Path
+    cases: Cases
+    ref: list[dict[str, Any]]
+
+
+def verify_cases(
+    n_states: int, seed: int, model: VehicleModel | None = None, table_path: str | Path | None = None
+) -> VerifyCases:
+    """``n_states`` answered per subsystem as verify_explicit draws them (n + n/20 + 50 feasible states
+    each), with the Python kernel's answers."""
+    model = VehicleModel() if model is None else model
+    specs, tables, path, mpcs = _tables(model, table_path)
+    nv_max = max(int(t.Zv.shape[1]) for by_mode in tables.values() for t in by_mode.values())
+    calls = envelope_cases(specs, mpcs, n_states + n_states // 20 + 50, seed)
+    cases, ref = _cases(tables, calls, mpcs, nv_max)
+    return VerifyCases(n_states, seed, path, cases, ref)
+
+
 def compare_c(
     n_states: int,
     seed: int,
     float32: bool = False,
     model: VehicleModel | None = None,
     table_path: str | Path | None = None,
+    drawn: VerifyCases | None = None,
 ) -> dict[str, Any]:
     """C vs Python kernel on the ``--verify`` states (``n_states`` answered per subsystem, as
-    verify_explicit draws them) and the C per-step times on them; per subsystem: cases, same status,
-    same region, max |du| where both answer, median and p99 us."""
+    verify_explicit draws them; ``drawn``: those of :func:`verify_cases`, drawn once for several
+    calls) and the C per-step times on them; per subsystem: cases, same status, same region, max |du|
+    where both answer, median and p99 us."""
     model = VehicleModel() if model is None else model
     b = build_c(float32, table_path, model)
-    specs, tables, path, mpcs = _tables(model, table_path)
-    calls = envelope_cases(specs, mpcs, n_states + n_states // 20 + 50, seed)
-    cases, ref = _cases(tables, calls, mpcs, b.nv_max)
+    if drawn is None or drawn.n_states != n_states or drawn.seed != seed:
+        drawn = verify_cases(n_states, seed, model, table_path)
+    cases, ref = drawn.cases, drawn.ref
+    if cases.V.shape[1] != b.nv_max:
+        raise RuntimeError(f"{b.lib}: EL_NV_MAX {b.nv_max} differs from the tables' {cases.V.shape[1]}")
     res = run_c(b, cases)
     out: dict[str, Any] = {
         "library": str(b.lib),
         "float32": float32,
-        "table": str(path),
+        "table": str(drawn.table),
         "n_states": n_states,
         "seed": seed,
     }

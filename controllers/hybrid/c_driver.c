@@ -30,9 +30,10 @@ int main(int argc, char **argv)
         fprintf(stderr, "usage: el_driver IN OUT\n");
         return 2;
     }
-    for (i = 0; i < 6; i++)
+    for (i = 0; i < 6; i++) /* also reads every byte of the tables once: timed calls meet no first-touch page faults */
         if (el_check(TABLES[i]) != 0) {
-            fprintf(stderr, "el_driver: table %s does not read back (byte order or float format)\n", TABLES[i]->name);
+            fprintf(stderr, "el_driver: table %s does not read back (byte order, float format or checksum)\n",
+                    TABLES[i]->name);
             return 1;
         }
     fi = fopen(argv[1], "rb");

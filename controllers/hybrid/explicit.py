@@ -50,7 +50,7 @@ from controllers.hybrid.mpc import (
 )
 from controllers.hybrid.mpqp import MPQP, CriticalRegion, solve_mpqp
 from controllers.hybrid.parametric import RawQP, RefLayout, raw_qp
-from controllers.hybrid.search_tree import SearchTrees, build_search_trees
+from controllers.hybrid.search_tree import LeafFilters, SearchTrees, build_search_trees
 from controllers.model import VehicleModel
 
 SUBSYSTEMS = ("lon", "lat", "alt")
@@ -354,6 +354,7 @@ class Table:
     R_p: float
     complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
     trees: SearchTrees | None = None  # one search tree per partition (built with the table)
+    filters: LeafFilters | None = None  # the trees' interval filters (tables.py's filter file)
     _kernel: KernelTable | None = None
     last_hits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
@@ -385,6 +386,7 @@ class Table:
         """The partitions' search trees (built here when the table has none)."""
         if self.trees is None:
             self.trees = build_search_trees(self.Hc, self.Kc, self.ptr, self.part, workers=workers)
+            self.filters = None  # they belong to the trees they were computed for
             self._kernel = None
         return self.trees
 
@@ -394,7 +396,7 @@ class Table:
             self._kernel = pack(
                 self.Zv, self.T, self.v_c, self.Hc, self.Kc, self.ptr, self.FU[:, 0], self.GU[:, 0],
                 self.Qz, self.fz, self.gz, self.part, self.Y, self.y, self.y0, self.seq_index, self.index(),
-                self.u_max, self.R_p, (INSIDE_TOL, TIE_TOL, MANIFOLD_TOL),
+                self.filters, self.u_max, self.R_p, (INSIDE_TOL, TIE_TOL, MANIFOLD_TOL),
             )  # fmt: skip
         return self._kernel
 

@@ -42,6 +42,9 @@ __all__ = ["ExportResult", "export_c", "export_main", "c_compiler", "table_c_nam
 MAGIC_INT = 0x454C3031  # "EL01": the first int of every index array, read back by el_check
 MAGIC_REAL = 1.5  # the first value of every real array
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wno-overlength-strings")
+# the kernel at -O3 (no fast-math: the same IEEE operations in the same order; 13 % fewer instructions
+# than -O2 on lon under callgrind), the table objects (data only) at CFLAGS
+KERNEL_CFLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra")
 _CHUNK = 1024  # bytes per string-literal line
 
 
@@ -94,6 +97,12 @@ class _Blob:
         self.n += a.size
         return off
 
+    def sum(self) -> int:
+        """el_check's checksum of the array: the sum of its bytes as 32-bit words, modulo 2^32."""
+        data = np.concatenate(self.parts).astype(self.dtype.newbyteorder("="), copy=False).tobytes()
+        data += b"\0" * (-len(data) % 4)
+        return int(np.frombuffer(data, dtype=np.uint32).sum(dtype=np.uint64) % (1 << 32))
+
     def c(self, name: str, ctype: str) -> str:
         data = np.concatenate(self.parts).astype(self.dtype.newbyteorder("="), copy=False).tobytes()
         return (
@@ -108,26 +117,39 @@ def _table_source(key: str, t: Table, float32: bool) -> tuple[str, dict[str, int
     cname = table_c_name(key)
     pm = _Blob(np.float64, MAGIC_REAL)
     rg = _Blob(np.float32 if float32 else np.float64, MAGIC_REAL)
+    fl = _Blob(np.float32, MAGIC_REAL)
     ix = _Blob(np.int32, MAGIC_INT)
     d, nv = k.Zv.shape
     tdim = k.Tt.shape[0]
     n = int(k.ptr.size - 1)
-    n_leaf_entries = int(k.leaf_ids.size)
-    n_screen = int(k.screen.shape[0] // max(n_leaf_entries, 1))
-    assert t.trees is not None
-    screen_rows = (k.ptr[k.leaf_ids][:, None] + np.asarray(t.trees.screen, dtype=np.int64)).ravel()
+    n_screen = int(k.screen_row.shape[1])
+    n_pd = int(k.pdir.shape[0] // max(int(k.roots.size), 1))
+    n_fd = int(k.flo.shape[1])
+    screen_rows = k.screen_row.ravel()
     for a in (k.ptr, k.part, k.roots, k.child, k.leaf_ptr, k.leaf_ids, screen_rows):
         if a.size and (a.max() >= 2**31 or a.min() < -(2**31)):
             raise ValueError(f"{key}: index beyond int32")
+    for a in (k.flo, k.fhi, k.fpm):  # float32 values (search_tree.LeafFilters), kept exactly
+        if np.any(a.astype(np.float32).astype(float) != a):
+            raise ValueError(f"{key}: filter bounds are not float32 values")
     off = {
-        "Zv": pm.add(k.Zv),
+        "zval": pm.add(k.zval),
         "Tt": pm.add(k.Tt),
         "v_c": pm.add(k.v_c),
+        "fdir": pm.add(k.fdir),
+        "pdir": pm.add(k.pdir),
+        "plo": pm.add(k.plo),
+        "phi": pm.add(k.phi),
         "Hc": rg.add(k.Hc),
         "Kc": rg.add(k.Kc),
         "law": rg.add(k.law),
         "seq": rg.add(k.seq),
         "plane": rg.add(k.plane),
+        "flo": fl.add(k.flo),
+        "fhi": fl.add(k.fhi),
+        "fpm": fl.add(k.fpm),
+        "zptr": ix.add(k.zptr),
+        "zidx": ix.add(k.zidx),
         "ptr": ix.add(k.ptr),
         "part": ix.add(k.part),
         "roots": ix.add(k.roots),
@@ -147,8 +169,10 @@ def _table_source(key: str, t: Table, float32: bool) -> tuple[str, dict[str, int
         "n_regions": n,
         "n_partitions": int(k.roots.size),
         "n_screen": n_screen,
+        "max_leaf": int(np.diff(k.leaf_ptr).max()) if k.leaf_ptr.size > 1 else 1,
+        "n_fdir": n_fd,
     }
-    p, r, i = f"{cname}_pm", f"{cname}_rg", f"{cname}_ix"
+    p, r, f, i = f"{cname}_pm", f"{cname}_rg", f"{cname}_fl", f"{cname}_ix"
 
     def ptr(blob: str, field: str) -> str:
         return f"{blob}.a + {off[field]}"
@@ -160,12 +184,16 @@ def _table_source(key: str, t: Table, float32: bool) -> tuple[str, dict[str, int
         "",
         pm.c(p, "double"),
         rg.c(r, "el_real"),
+        fl.c(f, "float"),
         ix.c(i, "int32_t"),
         f"const el_table {cname} = {{",
-        f'    "{key}", {nv}, {d}, {tdim}, {n}, {dims["n_partitions"]}, {n_screen},',
-        f"    {p}.a, {i}.a, {r}.a,",
-        f"    {ptr(p, 'Zv')}, {ptr(p, 'Tt')}, {ptr(p, 'v_c')},",
+        f'    "{key}", {nv}, {d}, {tdim}, {n}, {dims["n_partitions"]}, {n_screen}, {n_pd}, {n_fd},',
+        f"    {p}.a, {i}.a, {r}.a, {f}.a,",
+        f"    {{{pm.n}, {rg.n}, {fl.n}, {ix.n}}}, {{{pm.sum()}u, {rg.sum()}u, {fl.sum()}u, {ix.sum()}u}},",
+        f"    {ptr(p, 'zval')}, {ptr(i, 'zptr')}, {ptr(i, 'zidx')}, {ptr(p, 'Tt')}, {ptr(p, 'v_c')},",
         f"    {ptr(r, 'Hc')}, {ptr(r, 'Kc')}, {ptr(r, 'law')}, {ptr(r, 'seq')}, {ptr(r, 'plane')},",
+        f"    {ptr(p, 'fdir')}, {ptr(f, 'flo')}, {ptr(f, 'fhi')}, {ptr(f, 'fpm')},",
+        f"    {ptr(p, 'pdir')}, {ptr(p, 'plo')}, {ptr(p, 'phi')},",
         f"    {ptr(i, 'ptr')}, {ptr(i, 'part')}, {ptr(i, 'roots')}, {ptr(i, 'child')}, {ptr(i, 'leaf_ptr')},",
         f"    {ptr(i, 'leaf_ids')}, {ptr(i, 'screen_row')}, {ptr(i, 'seq_index')}, {ptr(i, 'complete')},",
         f"    {float(k.u_max)!r}, {float(k.R_p)!r}",
@@ -218,7 +246,7 @@ _HEADER = """\
  * Generated by `hil-controller export-c` from {table} (do not edit).
  * Problem fingerprint: {fingerprint}
  * Storage: {storage}.
- * Sizes measured with `size` on the objects compiled with `cc {cflags}`:
+ * Sizes measured with `size` on the objects compiled with `cc {cflags}` (the kernel, explicit_law.c, with -O3):
  *   {sizes}
  *
  * One table per subsystem (lon, lat, alt) and first mode (FF, PI). Input: the raw parameter
@@ -250,20 +278,34 @@ typedef double el_real;
 #define EL_D_MAX {d_max}
 #define EL_T_MAX {t_max}
 #define EL_NV_MAX {nv_max}
+#define EL_LEAF_MAX {leaf_max} /* entries of the largest leaf: el_evaluate's hit buffer (int32, on the stack) */
+#define EL_FDIR_MAX {fdir_max}
 
 enum {{ EL_OFF_MANIFOLD = -1, EL_NO_REGION = 0, EL_OK = 1 }};
 
 typedef struct {{
     const char *name; /* "lon/FF" */
-    int32_t nv, d, t, n_regions, n_partitions, n_screen;
+    int32_t nv, d, t, n_regions, n_partitions, n_screen, n_pdir, n_fdir;
     const double *magic_pm;
     const int32_t *magic_ix;
     const el_real *magic_rg;
-    const double *Zv, *Tt, *v_c; /* (d, nv), (t, nv), (nv) */
+    const float *magic_fl;
+    uint32_t n_words[4];  /* elements of the four arrays: double, el_real, float, int32 */
+    uint32_t checksum[4]; /* their bytes summed as little-endian 32-bit words, mod 2^32 (el_check) */
+    const double *zval;          /* zeta = Zv v by the nonzeros of Zv's rows: zval, zidx in zptr[i] .. zptr[i + 1] - 1 */
+    const int32_t *zptr, *zidx;
+    const double *Tt, *v_c;      /* (t, nv), (nv): theta = T'(v - v_c) */
     const el_real *Hc, *Kc;      /* region r: rows ptr[r] .. ptr[r + 1] - 1 of (rows, d) and (rows) */
-    const el_real *law;          /* (n, 2 + 2 d + d d): G0, g, F0, f, Q -- u0 = F0 zeta + G0, J = zeta'Q zeta + f'zeta + g */
-    const el_real *seq;          /* (partitions, 1 + t + t t): y0, y, Y -- theta'Y theta + y'theta + y0 */
+    const el_real *law;          /* (n, 2 + 2 d + d (d + 1) / 2): G0, g, F0 (d), then per row i: f_i, Qu_ii .. Qu_i,d-1
+                                    (Q's upper triangle, off-diagonals doubled) -- u0 = F0 zeta + G0,
+                                    J = zeta'Q zeta + f'zeta + g */
+    const el_real *seq;          /* (partitions, 1 + t + t (t + 1) / 2): y0, y, Y's upper triangle (doubled off the
+                                    diagonal) -- theta'Y theta + y'theta + y0 */
     const el_real *plane;        /* tree node c: plane[c (d + 1) ..] zeta <= plane[c (d + 1) + d] -> child[2 c] */
+    const double *fdir;          /* (leaves, n_fdir, d): leaf l's filter directions */
+    const float *flo, *fhi, *fpm;/* (leaf entries, n_fdir): its region's intervals along them (sorted by the first
+                                    lower end); per entry the running max of the first upper end */
+    const double *pdir, *plo, *phi; /* (partitions, n_pdir, d), (partitions, n_pdir) x 2: partition bounds */
     const int32_t *ptr, *part, *roots, *child, *leaf_ptr, *leaf_ids, *screen_row;
     const int32_t *seq_index;    /* per partition: index into the mode sequences */
     const int32_t *complete;     /* per partition: 1 when its exploration finished */
@@ -318,7 +360,8 @@ void el_alt_parameters(const el_reference *ref, const double x0[2], double *v);
 /* mpc.py's force_reference: the PI force to track (N). */
 double el_force_reference(const el_reference *ref);
 
-/* 0 when the table's arrays read back as written (byte order and float format of the exporting host). */
+/* 0 when the table's arrays read back as written (byte order and float format of the exporting host)
+   and their checksums match (every byte of the table is read: it also pages the table in). */
 int el_check(const el_table *t);
 /* zeta (d) and theta (t) of v; 1 on the table's manifold, 0 off it. */
 int el_parameters(const el_table *t, const double *v, double *zeta, double *theta);
@@ -337,33 +380,62 @@ _KERNEL = """\
 #include <math.h>
 #include "explicit_law.h"
 
+static uint32_t words_sum(const void *p, uint32_t n_bytes)
+{
+    const unsigned char *b = (const unsigned char *)p;
+    uint32_t s = 0, i;
+    for (i = 0; i + 3 < n_bytes; i += 4)
+        s += (uint32_t)b[i] | ((uint32_t)b[i + 1] << 8) | ((uint32_t)b[i + 2] << 16) | ((uint32_t)b[i + 3] << 24);
+    return s;
+}
+
 int el_check(const el_table *t)
 {
-    return (t->magic_pm[0] == 1.5 && t->magic_ix[0] == 0x454C3031 && t->magic_rg[0] == (el_real)1.5) ? 0 : -1;
+    if (!(t->magic_pm[0] == 1.5 && t->magic_ix[0] == 0x454C3031 && t->magic_rg[0] == (el_real)1.5 &&
+          t->magic_fl[0] == 1.5f))
+        return -1;
+    if (words_sum(t->magic_pm, t->n_words[0] * (uint32_t)sizeof(double)) != t->checksum[0] ||
+        words_sum(t->magic_rg, t->n_words[1] * (uint32_t)sizeof(el_real)) != t->checksum[1] ||
+        words_sum(t->magic_fl, t->n_words[2] * (uint32_t)sizeof(float)) != t->checksum[2] ||
+        words_sum(t->magic_ix, t->n_words[3] * (uint32_t)sizeof(int32_t)) != t->checksum[3])
+        return -2;
+    return 0;
 }
 
 static int parameters(const el_table *t, const double *v, double *zeta, double *theta)
 {
     const int32_t d = t->d, nt = t->t, nv = t->nv;
+    double dv[EL_NV_MAX];
     double dd = 0.0, tt = 0.0, lim;
     int32_t i, j;
     for (i = 0; i < d; i++) {
         double s = 0.0;
-        for (j = 0; j < nv; j++) s += t->Zv[i * nv + j] * v[j];
+        for (j = t->zptr[i]; j < t->zptr[i + 1]; j++) s += t->zval[j] * v[t->zidx[j]];
         zeta[i] = s;
     }
     for (j = 0; j < nv; j++) {
         double dj = v[j] - t->v_c[j];
+        dv[j] = dj;
         dd += dj * dj;
     }
-    for (i = 0; i < nt; i++) {
-        double s = 0.0;
-        for (j = 0; j < nv; j++) s += t->Tt[i * nv + j] * (v[j] - t->v_c[j]);
+    for (i = 0; i < nt; i++) { /* four partial sums (the Python kernel's order): independent, so they pipeline */
+        const double *T = t->Tt + (int64_t)i * nv;
+        const int32_t n4 = nv - nv % 4;
+        double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s;
+        for (j = 0; j < n4; j += 4) {
+            s0 += T[j] * dv[j];
+            s1 += T[j + 1] * dv[j + 1];
+            s2 += T[j + 2] * dv[j + 2];
+            s3 += T[j + 3] * dv[j + 3];
+        }
+        for (j = n4; j < nv; j++) s0 += T[j] * dv[j];
+        s = (s0 + s1) + (s2 + s3);
         theta[i] = s;
         tt += s * s;
     }
     lim = EL_MANIFOLD_TOL * (1.0 + dd);
-    return !(dd - tt > lim * lim + 1e-12); /* |d - T theta|^2 = |d|^2 - |theta|^2 (T orthonormal) */
+    /* |d - T theta|^2 = |d|^2 - |theta|^2 (T orthonormal); a non-finite v is off the manifold too */
+    return !(dd - tt > lim * lim + 1e-12 || !(dd < INFINITY));
 }
 
 int el_parameters(const el_table *t, const double *v, double *zeta, double *theta)
@@ -371,11 +443,54 @@ int el_parameters(const el_table *t, const double *v, double *zeta, double *thet
     return parameters(t, v, zeta, theta);
 }
 
+static double dot(const double *a, const double *z, int32_t d)
+{
+    double s = 0.0;
+    int32_t i;
+    for (i = 0; i < d; i++) s += a[i] * z[i];
+    return s;
+}
+
+/* s + h'z summed left to right (the loop's order: the Python kernel's), unrolled for the tables' dimensions */
+static double acc_dot(double s, const el_real *h, const double *z, int32_t d)
+{
+    int32_t i;
+    switch (d) {
+    case 8:
+        return ((((((((s + h[0] * z[0]) + h[1] * z[1]) + h[2] * z[2]) + h[3] * z[3]) + h[4] * z[4]) + h[5] * z[5]) +
+                 h[6] * z[6]) +
+                h[7] * z[7]);
+    case 6:
+        return ((((((s + h[0] * z[0]) + h[1] * z[1]) + h[2] * z[2]) + h[3] * z[3]) + h[4] * z[4]) + h[5] * z[5]);
+    case 4:
+        return ((((s + h[0] * z[0]) + h[1] * z[1]) + h[2] * z[2]) + h[3] * z[3]);
+    default:
+        for (i = 0; i < d; i++) s += h[i] * z[i];
+        return s;
+    }
+}
+
+/* 1 when zeta is in region r by leaf entry e: its screening rows first, then all its rows */
+static int inside(const el_table *t, int32_t e, int32_t r, const double *zeta)
+{
+    const int32_t d = t->d, ns = t->n_screen;
+    int32_t q, k;
+    for (q = e * ns; q < (e + 1) * ns; q++) {
+        const int32_t row = t->screen_row[q];
+        if (acc_dot(-(double)t->Kc[row], t->Hc + (int64_t)row * d, zeta, d) > EL_INSIDE_TOL) return 0;
+    }
+    for (k = t->ptr[r]; k < t->ptr[r + 1]; k++)
+        if (acc_dot(-(double)t->Kc[k], t->Hc + (int64_t)k * d, zeta, d) > EL_INSIDE_TOL) return 0;
+    return 1;
+}
+
 int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev, el_result *res)
 {
     double zeta[EL_D_MAX], theta[EL_T_MAX];
-    const int32_t d = t->d, nt = t->t, ns = t->n_screen;
-    int32_t p, p0, p1, nh = 0, best = -1, i, j, k, q;
+    int32_t hits[EL_LEAF_MAX];
+    double fs[EL_FDIR_MAX], J_seq = 0.0;
+    const int32_t d = t->d, nt = t->t, npd = t->n_pdir, nfd = t->n_fdir;
+    int32_t p, p0, p1, nh = 0, best = -1, i, k, m;
     double J_min = INFINITY, u_opt = u_prev, J_best = INFINITY;
     res->u0 = u_prev;
     res->region = res->partition = res->sequence = -1;
@@ -393,73 +508,81 @@ int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev,
         p1 = part + 1;
     }
     for (p = p0; p < p1; p++) {
-        int32_t c = t->roots[p], lf;
+        int32_t c = t->roots[p], lf, e0, e1, lo, hi, j, nl = 0, a;
+        double s0;
+        for (m = 0; m < npd; m++) { /* the partition's bounds: outside one, no region of p holds zeta */
+            const int32_t q = p * npd + m;
+            const double s = dot(t->pdir + (int64_t)q * d, zeta, d);
+            if (s < t->plo[q] || s > t->phi[q]) break;
+        }
+        if (m < npd) continue;
         while (c >= 0) {
             const el_real *pl = t->plane + (int64_t)c * (d + 1);
-            double s = 0.0;
-            for (i = 0; i < d; i++) s += pl[i] * zeta[i];
-            c = (s <= pl[d]) ? t->child[2 * c] : t->child[2 * c + 1];
+            c = (acc_dot(0.0, pl, zeta, d) <= pl[d]) ? t->child[2 * c] : t->child[2 * c + 1];
         }
         lf = -c - 1;
-        for (j = t->leaf_ptr[lf]; j < t->leaf_ptr[lf + 1]; j++) {
-            int inside = 1;
-            int32_t r;
-            for (q = j * ns; q < (j + 1) * ns; q++) {
-                const int32_t row = t->screen_row[q];
-                const el_real *h = t->Hc + (int64_t)row * d;
-                double s = -(double)t->Kc[row];
-                for (i = 0; i < d; i++) s += h[i] * zeta[i];
-                if (s > EL_INSIDE_TOL) {
-                    inside = 0;
-                    break;
-                }
+        e0 = t->leaf_ptr[lf];
+        e1 = t->leaf_ptr[lf + 1];
+        for (m = 0; m < nfd; m++) fs[m] = dot(t->fdir + ((int64_t)lf * nfd + m) * d, zeta, d);
+        s0 = fs[0];
+        lo = e0; /* the first entry whose interval starts above s0 */
+        hi = e1;
+        while (lo < hi) {
+            const int32_t mid = lo + (hi - lo) / 2;
+            if ((double)t->flo[(int64_t)mid * nfd] <= s0)
+                lo = mid + 1;
+            else
+                hi = mid;
+        }
+        for (j = lo - 1; j >= e0 && (double)t->fpm[j] >= s0; j--) {
+            const float *fl = t->flo + (int64_t)j * nfd, *fh = t->fhi + (int64_t)j * nfd;
+            if ((double)fh[0] < s0) continue;
+            for (m = 1; m < nfd; m++)
+                if ((double)fl[m] > fs[m] || (double)fh[m] < fs[m]) break;
+            if (m == nfd && inside(t, j, t->leaf_ids[j], zeta)) hits[nl++] = t->leaf_ids[j];
+        }
+        for (a = 1; a < nl; a++) { /* the leaf's hits in table order */
+            const int32_t r = hits[a];
+            int32_t b = a - 1;
+            while (b >= 0 && hits[b] > r) {
+                hits[b + 1] = hits[b];
+                b--;
             }
-            if (!inside) continue;
-            r = t->leaf_ids[j];
-            for (k = t->ptr[r]; k < t->ptr[r + 1]; k++) {
-                const el_real *h = t->Hc + (int64_t)k * d;
-                double s = -(double)t->Kc[k];
-                for (i = 0; i < d; i++) s += h[i] * zeta[i];
-                if (s > EL_INSIDE_TOL) {
-                    inside = 0;
-                    break;
-                }
+            hits[b + 1] = r;
+        }
+        if (nl > 0) { /* the partition's parameter-only cost, once: y0 + sum_i theta_i (y_i + sum_j>=i Yu_ij theta_j) */
+            const el_real *s = t->seq + (int64_t)p * (1 + nt + nt * (nt + 1) / 2), *q = s + 1 + nt;
+            J_seq = s[0];
+            for (i = 0; i < nt; i++) {
+                double acc = s[1 + i];
+                for (k = i; k < nt; k++) acc += *q++ * theta[k];
+                J_seq += theta[i] * acc;
             }
-            if (!inside) continue;
+        }
+        for (a = 0; a < nl; a++) {
+            /* Algorithm 1's comparison, in table order (partitions are contiguous id ranges), the order
+               the Python kernel compares them in */
+            const int32_t r = hits[a];
+            const el_real *L = t->law + (int64_t)r * (2 + 2 * d + d * (d + 1) / 2), *q = L + 2 + d;
+            double J = J_seq + L[1], u = L[0], tie;
             nh++;
-            {
-                /* Algorithm 1's comparison, on the fly: hits come in table order (partitions are
-                   contiguous id ranges, leaves sorted), the order the Python kernel compares them in */
-                const el_real *s = t->seq + (int64_t)t->part[r] * (1 + nt + nt * nt);
-                const el_real *L = t->law + (int64_t)r * (2 + 2 * d + d * d);
-                double J = s[0], u, tie;
-                for (i = 0; i < nt; i++) {
-                    double acc = 0.0;
-                    J += s[1 + i] * theta[i];
-                    for (k = 0; k < nt; k++) acc += s[1 + nt + i * nt + k] * theta[k];
-                    J += theta[i] * acc;
-                }
-                u = L[0];
-                J += L[1];
-                for (i = 0; i < d; i++) {
-                    double acc = 0.0;
-                    u += L[2 + i] * zeta[i];
-                    J += L[2 + d + i] * zeta[i];
-                    for (k = 0; k < d; k++) acc += L[2 + 2 * d + i * d + k] * zeta[k];
-                    J += zeta[i] * acc;
-                }
-                tie = EL_TIE_TOL * (1.0 + fabs(J));
-                if (J < J_min - tie) {
-                    J_min = J;
-                    u_opt = u;
-                    best = r;
-                    J_best = J;
-                } else if (fabs(J - J_min) <= tie && u * t->R_p * u <= u_opt * t->R_p * u_opt) {
-                    J_min = J;
-                    u_opt = u;
-                    best = r;
-                    J_best = J;
-                }
+            for (i = 0; i < d; i++) u += L[2 + i] * zeta[i];
+            for (i = 0; i < d; i++) { /* + sum_i zeta_i (f_i + sum_j>=i Qu_ij zeta_j) */
+                double acc = *q++;
+                for (k = i; k < d; k++) acc += *q++ * zeta[k];
+                J += zeta[i] * acc;
+            }
+            tie = EL_TIE_TOL * (1.0 + fabs(J));
+            if (J < J_min - tie) {
+                J_min = J;
+                u_opt = u;
+                best = r;
+                J_best = J;
+            } else if (fabs(J - J_min) <= tie && u * t->R_p * u <= u_opt * t->R_p * u_opt) {
+                J_min = J;
+                u_opt = u;
+                best = r;
+                J_best = J;
             }
         }
     }
@@ -608,8 +731,9 @@ def _object_sizes(objdir: Path, sources: list[Path]) -> dict[str, tuple[int, int
     objdir.mkdir(exist_ok=True)
     res = {}
     for src in sources:
+        flags = KERNEL_CFLAGS if src.name == "explicit_law.c" else CFLAGS
         obj = compile_c(
-            [src], objdir / (src.stem + ".o"), flags=CFLAGS[1:], object_only=True, with_mavlink=False
+            [src], objdir / (src.stem + ".o"), flags=flags[1:], object_only=True, with_mavlink=False
         )
         if size is None:
             continue
@@ -680,6 +804,8 @@ def export_c(
             d_max=max(x["d"] for x in dims_all),
             t_max=max(x["t"] for x in dims_all),
             nv_max=max(x["nv"] for x in dims_all),
+            leaf_max=max(x["max_leaf"] for x in dims_all),
+            fdir_max=max(x["n_fdir"] for x in dims_all),
             externs="\n".join(f"extern const el_table {n};" for n in names),
             nv_lon=4 + RefLayout(model.N, 5, 4).size,
             nv_lat=4 + RefLayout(model.N, 4, 4).size,

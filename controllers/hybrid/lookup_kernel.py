@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from controllers.hybrid.search_tree import LeafFilters, SearchTrees
+
 STATUS_OFF_MANIFOLD = -1  # the reference is not on the table's manifold: the table cannot answer
 STATUS_NO_REGION = 0
 STATUS_OK = 1
@@ -28,10 +30,26 @@ STATUS_OK = 1
 __all__ = ["KernelTable", "STATUS_NO_REGION", "STATUS_OFF_MANIFOLD", "STATUS_OK", "evaluate", "pack", "run"]
 
 # int header of I: dimensions, then the offset of each array (floats in F, ints in I)
-_I_D, _I_T, _I_NV, _I_NSCREEN, _I_NPARTS = 0, 1, 2, 3, 4
-_F_FIELDS = ("Zv", "Tt", "v_c", "Hc", "Kc", "law", "seq", "plane", "screen")
-_I_FIELDS = ("ptr", "part", "roots", "child", "leaf_ptr", "leaf_ids", "seq_index")
-_I_HDR = 5 + len(_F_FIELDS) + len(_I_FIELDS)
+_F_FIELDS = (
+    "zval",
+    "Tt",
+    "v_c",
+    "Hc",
+    "Kc",
+    "law",
+    "seq",
+    "plane",
+    "screen",
+    "fdir",
+    "flo",
+    "fhi",
+    "fpm",
+    "pdir",
+    "plo",
+    "phi",
+)
+_I_FIELDS = ("ptr", "part", "roots", "child", "leaf_ptr", "leaf_ids", "seq_index", "zptr", "zidx")
+_I_HDR = 7 + len(_F_FIELDS) + len(_I_FIELDS)
 _F_HDR = 5  # u_max, R_p, inside_tol, tie_tol, manifold_tol
 _EMPTY3 = np.zeros((0, 0, 0))
 _EMPTY2 = np.zeros((0, 0))
@@ -44,22 +62,36 @@ class KernelTable:
 
     F: np.ndarray  # float64: header (u_max, R_p, tolerances), then the float arrays below
     I: np.ndarray  # int64: header (dimensions, offsets), then the int arrays below
-    Zv: np.ndarray  # (d, nv): zeta = Zv v
+    Zv: np.ndarray  # (d, nv): zeta = Zv v (the kernel uses its nonzeros: zval, zidx, zptr by row)
+    zval: np.ndarray
+    zidx: np.ndarray
+    zptr: np.ndarray
     Tt: np.ndarray  # (t, nv): theta = T' (v - v_c)
     v_c: np.ndarray  # (nv,)
     Hc: np.ndarray  # (rows, d): region r's rows are Hc[ptr[r]:ptr[r + 1]]
     Kc: np.ndarray  # (rows,)
-    # (n, 2 + d + d*d): G0, g, F0 (d), f (d), Q (d*d) - u0 = F0 zeta + G0, cost zeta'Q zeta + f'zeta + g
+    # (n, 2 + 2d + d(d-1)/2... see pack): G0, g, F0 (d), then per row i f_i and the upper triangle of the
+    # symmetric Q (off-diagonals doubled) - u0 = F0 zeta + G0, cost zeta'Q zeta + f'zeta + g
     law: np.ndarray
-    seq: np.ndarray  # (S, 1 + t + t*t): y0, y (t), Y (t*t) - parameter-only cost per partition
+    seq: (
+        np.ndarray
+    )  # (S, 1 + t + t(t+1)/2): y0, y (t), Y's upper triangle - parameter-only cost per partition
     plane: np.ndarray  # (nodes, d + 1)
     screen: np.ndarray  # (leaf entries * N_SCREEN, d + 1): the rows tested first, copied for locality
+    screen_row: np.ndarray  # (leaf entries, N_SCREEN): those rows' numbers in Hc
+    fdir: np.ndarray  # (leaves * K, d): each leaf's K filter directions (search_tree.LeafFilters)
+    flo: np.ndarray  # (leaf entries, K): the entry's region's intervals along them; sorted by flo[:, 0]
+    fhi: np.ndarray
+    fpm: np.ndarray  # running maximum of fhi[:, 0] within the leaf (the backward scan stops below it)
+    pdir: np.ndarray  # (S * N_PART_DIRS, d): partition bounds
+    plo: np.ndarray
+    phi: np.ndarray
     ptr: np.ndarray
     part: np.ndarray  # (n,) partition of each region
     roots: np.ndarray
     child: np.ndarray  # (nodes, 2)
     leaf_ptr: np.ndarray
-    leaf_ids: np.ndarray
+    leaf_ids: np.ndarray  # the leaf entries' regions, within each leaf in the order of flo
     seq_index: np.ndarray  # (S,) mode-sequence index of each partition
     hits: np.ndarray  # (n_partitions * max leaf,) scratch: ids of the regions holding the parameter
     u_max: float
@@ -81,30 +113,29 @@ def evaluate(
 ) -> tuple[float, int, int, int, int]:
     """(u0, status, region, number of hits, sequence index); hits[:n] are the regions holding the
     parameter v = [x0; y_ref; u_ref; x_term; p] (each flattened; a caller with v in hand passes it as x0
-    and empty arrays for the rest), in order.
+    and empty arrays for the rest), in table order.
 
-    ``part_sel``: the one partition to search, or -1 for all (the controller's sequence choice)."""
-    d, t, nv, n_screen, n_parts = I[0], I[1], I[2], I[3], I[4]
-    oZv, oTt, ovc, oHc, oKc, olaw, oseq, oplane, oscreen = (
-        I[5],
-        I[6],
-        I[7],
-        I[8],
-        I[9],
-        I[10],
-        I[11],
-        I[12],
-        I[13],
-    )
-    optr, opart, oroots, ochild, oleaf_ptr, oleaf_ids, oseq_index = (
-        I[14],
+    ``part_sel``: the one partition to search, or -1 for all (the controller's sequence choice).
+    Per partition: its bounds (skip when outside), the tree descent, then the leaf's entries whose
+    filter intervals hold the parameter (binary search on the sorted lower ends along the first
+    direction, backward scan while the running maximum of the upper ends reaches it, then the other
+    directions' intervals), each through its screening rows and its exact region test; a leaf's hits
+    are sorted by region, so hits come in table order."""
+    d, t, nv, n_screen, n_parts, n_pd, n_fd = I[0], I[1], I[2], I[3], I[4], I[5], I[6]
+    ozval, oTt, ovc, oHc, oKc, olaw, oseq, oplane = I[7], I[8], I[9], I[10], I[11], I[12], I[13], I[14]
+    oscreen, ofdir, oflo, ofhi, ofpm, opdir, oplo, ophi = (
         I[15],
         I[16],
         I[17],
         I[18],
         I[19],
         I[20],
+        I[21],
+        I[22],
     )
+    optr, opart, oroots, ochild, oleaf_ptr, oleaf_ids, oseq_index, ozptr, ozidx = (
+        I[23], I[24], I[25], I[26], I[27], I[28], I[29], I[30], I[31]
+    )  # fmt: skip
     u_max, R_p, inside_tol, tie_tol, manifold_tol = F[0], F[1], F[2], F[3], F[4]
     v = np.empty(nv)
     k = 0
@@ -130,27 +161,50 @@ def evaluate(
     zeta = np.empty(d)
     for i in range(d):
         s = 0.0
-        for j in range(nv):
-            s += F[oZv + i * nv + j] * v[j]
+        for q in range(I[ozptr + i], I[ozptr + i + 1]):
+            s += F[ozval + q] * v[I[ozidx + q]]
         zeta[i] = s
-    theta = np.empty(t)
+    dv = np.empty(nv)
     dd = 0.0
     for j in range(nv):
         dj = v[j] - F[ovc + j]
+        dv[j] = dj
         dd += dj * dj
+    theta = np.empty(t)
     tt = 0.0
-    for i in range(t):
-        s = 0.0
-        for j in range(nv):
-            s += F[oTt + i * nv + j] * (v[j] - F[ovc + j])
+    n4 = nv - nv % 4
+    for i in range(t):  # four partial sums (the C kernel's order): independent, so they pipeline
+        q0 = oTt + i * nv
+        s_0 = s_1 = s_2 = s_3 = 0.0
+        for j in range(0, n4, 4):
+            s_0 += F[q0 + j] * dv[j]
+            s_1 += F[q0 + j + 1] * dv[j + 1]
+            s_2 += F[q0 + j + 2] * dv[j + 2]
+            s_3 += F[q0 + j + 3] * dv[j + 3]
+        for j in range(n4, nv):
+            s_0 += F[q0 + j] * dv[j]
+        s = (s_0 + s_1) + (s_2 + s_3)
         theta[i] = s
         tt += s * s
     lim = manifold_tol * (1.0 + dd)
-    if dd - tt > lim * lim + 1e-12:  # |d - T theta|^2 = |d|^2 - |theta|^2 (T orthonormal)
+    # |d - T theta|^2 = |d|^2 - |theta|^2 (T orthonormal); a non-finite v is off the manifold too
+    if dd - tt > lim * lim + 1e-12 or not dd < np.inf:
         return u_prev, -1, -1, 0, -1
     p0, p1 = (0, n_parts) if part_sel < 0 else (part_sel, part_sel + 1)
     nh = 0
+    fs = np.empty(n_fd)
     for pp in range(p0, p1):
+        outside = False
+        for m in range(n_pd):
+            q0 = opdir + (pp * n_pd + m) * d
+            s = 0.0
+            for i in range(d):
+                s += F[q0 + i] * zeta[i]
+            if s < F[oplo + pp * n_pd + m] or s > F[ophi + pp * n_pd + m]:
+                outside = True
+                break
+        if outside:
+            continue
         c = I[oroots + pp]
         while c >= 0:
             s = 0.0
@@ -159,58 +213,93 @@ def evaluate(
                 s += F[q0 + i] * zeta[i]
             c = I[ochild + 2 * c] if s <= F[q0 + d] else I[ochild + 2 * c + 1]
         lf = -c - 1
-        for j in range(I[oleaf_ptr + lf], I[oleaf_ptr + lf + 1]):
-            inside = True
-            for q in range(j * n_screen, (j + 1) * n_screen):
-                q0 = oscreen + q * (d + 1)
-                s = -F[q0 + d]
-                for i in range(d):
-                    s += F[q0 + i] * zeta[i]
-                if s > inside_tol:
+        e0, e1 = I[oleaf_ptr + lf], I[oleaf_ptr + lf + 1]
+        for m in range(n_fd):
+            s = 0.0
+            q0 = ofdir + (lf * n_fd + m) * d
+            for i in range(d):
+                s += F[q0 + i] * zeta[i]
+            fs[m] = s
+        s0 = fs[0]
+        lo, hi = e0, e1  # first entry whose interval starts above s0
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if F[oflo + mid * n_fd] <= s0:
+                lo = mid + 1
+            else:
+                hi = mid
+        h0 = nh
+        j = lo - 1
+        while j >= e0 and F[ofpm + j] >= s0:
+            inside = F[ofhi + j * n_fd] >= s0
+            for m in range(1, n_fd):
+                if inside and (F[oflo + j * n_fd + m] > fs[m] or F[ofhi + j * n_fd + m] < fs[m]):
                     inside = False
-                    break
-            if not inside:
-                continue
-            r = I[oleaf_ids + j]
-            for kk in range(I[optr + r], I[optr + r + 1]):
-                s = -F[oKc + kk]
-                q0 = oHc + kk * d
-                for i in range(d):
-                    s += F[q0 + i] * zeta[i]
-                if s > inside_tol:
-                    inside = False
-                    break
             if inside:
-                hits[nh] = r
-                nh += 1
+                for q in range(j * n_screen, (j + 1) * n_screen):
+                    q0 = oscreen + q * (d + 1)
+                    s = -F[q0 + d]
+                    for i in range(d):
+                        s += F[q0 + i] * zeta[i]
+                    if s > inside_tol:
+                        inside = False
+                        break
+                if inside:
+                    r = I[oleaf_ids + j]
+                    for kk in range(I[optr + r], I[optr + r + 1]):
+                        s = -F[oKc + kk]
+                        q0 = oHc + kk * d
+                        for i in range(d):
+                            s += F[q0 + i] * zeta[i]
+                        if s > inside_tol:
+                            inside = False
+                            break
+                    if inside:
+                        hits[nh] = r
+                        nh += 1
+            j -= 1
+        for a in range(h0 + 1, nh):  # insertion sort: the leaf's hits in table order
+            r = hits[a]
+            b = a - 1
+            while b >= h0 and hits[b] > r:
+                hits[b + 1] = hits[b]
+                b -= 1
+            hits[b + 1] = r
     if nh == 0:
         return u_prev, 0, -1, 0, -1
-    # Algorithm 1's comparison over the hits in table order (partitions are contiguous id ranges and
-    # leaves are sorted, so hits are already in order)
+    # Algorithm 1's comparison over the hits in table order (partitions are contiguous id ranges)
     J_min = np.inf
     u_opt = u_prev
     best = -1
-    nl = 2 + 2 * d + d * d  # law row: G0, g, F0 (d), f (d), Q (d*d)
-    ns = 1 + t + t * t
+    nl = 2 + 2 * d + d * (d + 1) // 2  # law row: G0, g, F0 (d), then per i: f_i, Qu_ii .. Qu_i,d-1
+    ns = 1 + t + t * (t + 1) // 2  # y0, y (t), Yu (upper triangle by rows)
+    p_cost = -1
+    J_seq = 0.0
     for h in range(nh):
         r = hits[h]
-        s0 = oseq + I[opart + r] * ns
-        J = F[s0]
-        for i in range(t):
-            J += F[s0 + 1 + i] * theta[i]
-            acc = 0.0
-            for j in range(t):
-                acc += F[s0 + 1 + t + i * t + j] * theta[j]
-            J += theta[i] * acc
+        if I[opart + r] != p_cost:  # the partition's parameter-only cost, once per partition
+            p_cost = I[opart + r]
+            s0 = oseq + p_cost * ns
+            J_seq = F[s0]
+            q = s0 + 1 + t
+            for i in range(t):  # y0 + sum_i theta_i (y_i + sum_{j >= i} Yu_ij theta_j)
+                acc = F[s0 + 1 + i]
+                for j in range(i, t):
+                    acc += F[q] * theta[j]
+                    q += 1
+                J_seq += theta[i] * acc
         L0 = olaw + r * nl
         u = F[L0]
-        J += F[L0 + 1]
+        J = J_seq + F[L0 + 1]
         for i in range(d):
             u += F[L0 + 2 + i] * zeta[i]
-            J += F[L0 + 2 + d + i] * zeta[i]
-            acc = 0.0
-            for j in range(d):
-                acc += F[L0 + 2 + 2 * d + i * d + j] * zeta[j]
+        q = L0 + 2 + d
+        for i in range(d):  # + sum_i zeta_i (f_i + sum_{j >= i} Qu_ij zeta_j)
+            acc = F[q]
+            q += 1
+            for j in range(i, d):
+                acc += F[q] * zeta[j]
+                q += 1
             J += zeta[i] * acc
         tie = tie_tol * (1.0 + abs(J))
         if J < J_min - tie:  # noqa: SIM300, SIM114 - Algorithm 1 as printed
@@ -242,34 +331,62 @@ def pack(
     y: np.ndarray,
     y0: np.ndarray,
     seq_index: np.ndarray,
-    trees: object,
+    trees: SearchTrees,
+    filters: LeafFilters | None,
     u_max: float,
     R_p: float,
     tolerances: tuple[float, float, float],
 ) -> KernelTable:
     """The kernel's buffers of one table (one law/cost row per region, one cost row per partition);
-    ``trees`` is a :class:`controllers.hybrid.search_tree.SearchTrees`, ``tolerances`` (inside, tie,
-    manifold) those of explicit.py."""
+    ``filters`` the trees' interval filters (None: filters that pass every entry), ``tolerances``
+    (inside, tie, manifold) those of explicit.py. Within each leaf the entries are reordered by the
+    lower end of their filter interval."""
     n, d = ptr.size - 1, Hc.shape[1]
-    law = np.hstack(
-        [GU0.reshape(n, 1), gz.reshape(n, 1), FU0.reshape(n, d), fz.reshape(n, d), Qz.reshape(n, d * d)]
-    )
+    flt = LeafFilters.open(trees, d) if filters is None else filters
+    # the quadratic forms by their upper triangles (off-diagonal terms doubled: z'Qz = sum_i z_i sum_j>=i
+    # Qu_ij z_j); the cost's linear term interleaved, row i: f_i, Qu_ii .. Qu_i,d-1
+    iu = np.triu_indices(d)
+    Qu = (Qz + np.transpose(Qz, (0, 2, 1)) * (1 - np.eye(d)))[:, iu[0], iu[1]]
+    fQ = np.hstack([np.hstack([fz[:, i : i + 1], Qu[:, iu[0] == i]]) for i in range(d)]) if d else fz
+    law = np.hstack([GU0.reshape(n, 1), gz.reshape(n, 1), FU0.reshape(n, d), fQ])
     S, t = Y.shape[0], Y.shape[1]
-    seq = np.hstack([y0.reshape(S, 1), y.reshape(S, t), Y.reshape(S, t * t)])
-    leaf_ptr = np.asarray(trees.leaf_ptr, dtype=np.int64)  # type: ignore[attr-defined]
-    leaf_ids = np.asarray(trees.leaf_ids, dtype=np.int64)  # type: ignore[attr-defined]
-    scr = np.asarray(trees.screen, dtype=np.int64)  # type: ignore[attr-defined]
-    n_screen = scr.shape[1] if scr.ndim == 2 else 0
-    rows = (ptr[leaf_ids][:, None] + scr).ravel()
+    it = np.triu_indices(t)
+    Yu = (Y + np.transpose(Y, (0, 2, 1)) * (1 - np.eye(t)))[:, it[0], it[1]]
+    seq = np.hstack([y0.reshape(S, 1), y.reshape(S, t), Yu.reshape(S, -1)])
+    leaf_ptr = np.asarray(trees.leaf_ptr, dtype=np.int64)
+    n_leaves = leaf_ptr.size - 1
+    leaf_of = np.repeat(np.arange(n_leaves), np.diff(leaf_ptr))
+    n_fd = flt.leaf_dir.shape[1]
+    flo = np.asarray(flt.lo, dtype=np.float64).reshape(-1, n_fd)
+    fhi = np.asarray(flt.hi, dtype=np.float64).reshape(-1, n_fd)
+    # by leaf, then by the lower end along the leaf's first direction
+    order = np.lexsort((np.arange(flo.shape[0]), flo[:, 0], leaf_of))
+    flo, fhi = flo[order], fhi[order]
+    fpm = fhi[:, 0].copy()
+    for lf in range(n_leaves):
+        a, b = leaf_ptr[lf], leaf_ptr[lf + 1]
+        fpm[a:b] = np.maximum.accumulate(fhi[a:b, 0]) if b > a else fpm[a:b]
+    leaf_ids = np.asarray(trees.leaf_ids, dtype=np.int64)[order]
+    scr = np.asarray(trees.screen, dtype=np.int64)
+    scr = scr[order] if scr.ndim == 2 else np.zeros((leaf_ids.size, 0), dtype=np.int64)
+    n_screen = scr.shape[1]
+    screen_row = ptr[leaf_ids][:, None] + scr
+    rows = screen_row.ravel()
     screen = np.hstack([Hc[rows], Kc[rows, None]]) if rows.size else np.zeros((0, d + 1))
     max_leaf = int(np.diff(leaf_ptr).max()) if leaf_ptr.size > 1 else 0
+    nz = [np.flatnonzero(Zv[i]) for i in range(d)]
+    zidx = np.concatenate(nz) if nz else np.zeros(0, dtype=np.int64)
+    zptr = np.concatenate([[0], np.cumsum([a.size for a in nz])])
+    n_pd = flt.part_dir.shape[1]
     farr = {
-        "Zv": Zv, "Tt": T.T, "v_c": v_c, "Hc": Hc, "Kc": Kc, "law": law, "seq": seq,
-        "plane": trees.plane, "screen": screen,  # type: ignore[attr-defined]
+        "zval": Zv[np.repeat(np.arange(d), [a.size for a in nz]), zidx], "Tt": T.T, "v_c": v_c,
+        "Hc": Hc, "Kc": Kc, "law": law, "seq": seq, "plane": trees.plane, "screen": screen,
+        "fdir": flt.leaf_dir.reshape(n_leaves * n_fd, d), "flo": flo, "fhi": fhi, "fpm": fpm,
+        "pdir": flt.part_dir.reshape(S * n_pd, d), "plo": flt.part_lo.ravel(), "phi": flt.part_hi.ravel(),
     }  # fmt: skip
     iarr = {
-        "ptr": ptr, "part": part, "roots": trees.roots, "child": trees.child,  # type: ignore[attr-defined]
-        "leaf_ptr": leaf_ptr, "leaf_ids": leaf_ids, "seq_index": seq_index,
+        "ptr": ptr, "part": part, "roots": trees.roots, "child": trees.child, "leaf_ptr": leaf_ptr,
+        "leaf_ids": leaf_ids, "seq_index": seq_index, "zptr": zptr, "zidx": zidx,
     }  # fmt: skip
     foff, ioff = [], []
     nf, ni = _F_HDR, _I_HDR
@@ -282,9 +399,9 @@ def pack(
     F = np.empty(nf)
     I = np.empty(ni, dtype=np.int64)
     F[:_F_HDR] = (u_max, R_p, *tolerances)
-    I[:5] = (d, t, Zv.shape[1], n_screen, int(np.asarray(trees.roots).size))  # type: ignore[attr-defined]
-    I[5 : 5 + len(_F_FIELDS)] = foff
-    I[5 + len(_F_FIELDS) : _I_HDR] = ioff
+    I[:7] = (d, t, Zv.shape[1], n_screen, int(trees.roots.size), n_pd, n_fd)
+    I[7 : 7 + len(_F_FIELDS)] = foff
+    I[7 + len(_F_FIELDS) : _I_HDR] = ioff
     views: dict[str, np.ndarray] = {}
     for name, o in zip(_F_FIELDS, foff, strict=True):
         a = np.asarray(farr[name], dtype=float)
@@ -297,6 +414,8 @@ def pack(
     return KernelTable(
         F=F,
         I=I,
+        Zv=np.asarray(Zv, dtype=float),
+        screen_row=screen_row,
         hits=np.zeros(max(1, S * max_leaf), dtype=np.int64),
         u_max=float(u_max),
         R_p=float(R_p),

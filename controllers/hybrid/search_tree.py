@@ -282,3 +282,180 @@ def _screen_rows(ids: np.ndarray, rows: list[np.ndarray], centres: list[np.ndarr
             out[i, q] = k
             alive &= ~viol[k]
     return out
+
+
+# --------------------------------------------------------------------------------------------------
+# interval filters: which leaf entries (and which partitions) can hold a parameter at all
+
+FILTER_MARGIN = 1e-7  # zeta units: bounds widened by this (Qhull's precision) beyond the enlarged regions
+N_LEAF_DIRS = 3  # directions per leaf: each leaf entry keeps its region's interval along each
+N_PART_DIRS = 4  # directions bounding each partition as a whole
+_N_CAND = 64  # candidate directions tried per leaf (facet normals of its regions), plus the axes
+_N_PROBE = 128  # points (inside the leaf's regions) the candidates are scored on
+
+
+@dataclass
+class LeafFilters:
+    """Exact interval filters on top of :class:`SearchTrees` (the lookup's first test, never its result).
+
+    Leaf l has N_LEAF_DIRS directions ``leaf_dir[l, k]``; leaf entry e (the region ``leaf_ids[e]``) has the
+    intervals [``lo[e, k]``, ``hi[e, k]``] that ``leaf_dir[l, k] @ zeta`` spans over the region enlarged by
+    the lookup's membership tolerance, widened by FILTER_MARGIN and rounded outwards to float32: a
+    parameter outside one of them is in no region of that entry, so the entry is skipped without its row
+    tests. Likewise partition p spans [``part_lo[p, m]``, ``part_hi[p, m]``] along ``part_dir[p, m]``:
+    outside any of them no region of p holds the parameter and p is skipped. The directions are facet
+    normals of the leaf's (partition's) regions or axes, chosen greedily to leave the fewest intervals over
+    points inside the leaf's regions (to exclude the most of the other partitions' region centres).
+    """
+
+    leaf_dir: np.ndarray  # (L, N_LEAF_DIRS, d) float64
+    lo: np.ndarray  # (E, N_LEAF_DIRS) float32, E = len(leaf_ids)
+    hi: np.ndarray  # (E, N_LEAF_DIRS) float32
+    part_dir: np.ndarray  # (S, N_PART_DIRS, d) float64
+    part_lo: np.ndarray  # (S, N_PART_DIRS) float64
+    part_hi: np.ndarray  # (S, N_PART_DIRS) float64
+
+    @staticmethod
+    def open(trees: SearchTrees, d: int) -> LeafFilters:
+        """Filters that let everything through (no filter data: the lookup tests every entry)."""
+        L, S = trees.leaf_ptr.size - 1, trees.roots.size
+        e = trees.leaf_ids.size
+        leaf_dir = np.zeros((L, N_LEAF_DIRS, d))
+        leaf_dir[:, :, 0] = 1.0
+        part_dir = np.zeros((S, N_PART_DIRS, d))
+        part_dir[:, :, 0] = 1.0
+        inf = np.full((S, N_PART_DIRS), np.inf)
+        return LeafFilters(
+            leaf_dir,
+            np.full((e, N_LEAF_DIRS), -np.inf, dtype=np.float32),
+            np.full((e, N_LEAF_DIRS), np.inf, dtype=np.float32),
+            part_dir,
+            -inf,
+            inf,
+        )
+
+
+def _outward(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float32 bounds that contain [lo - margin, hi + margin]."""
+    lw = lo - FILTER_MARGIN * (1.0 + np.abs(lo))
+    hw = hi + FILTER_MARGIN * (1.0 + np.abs(hi))
+    lo32, hi32 = lw.astype(np.float32), hw.astype(np.float32)
+    lo32 = np.where(lo32.astype(float) > lw, np.nextafter(lo32, np.float32(-np.inf)), lo32)
+    hi32 = np.where(hi32.astype(float) < hw, np.nextafter(hi32, np.float32(np.inf)), hi32)
+    return lo32.astype(np.float32), hi32.astype(np.float32)
+
+
+def _leaf_filter(
+    ids: np.ndarray, rows: list[np.ndarray], V: list[np.ndarray], d: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(directions (K, d), lo (n, K), hi (n, K)) of one leaf's entries."""
+    if ids.size == 0:
+        return np.eye(d)[np.arange(N_LEAF_DIRS) % d], np.zeros((0, N_LEAF_DIRS)), np.zeros((0, N_LEAF_DIRS))
+    allrows = np.vstack([rows[r][:, :d] for r in ids])
+    pick = rng.choice(allrows.shape[0], size=min(allrows.shape[0], _N_CAND), replace=False)
+    cand = np.vstack([allrows[pick], np.eye(d)])
+    mn = np.array([(V[r] @ cand.T).min(axis=0) for r in ids]).reshape(ids.size, -1)  # (n, k)
+    mx = np.array([(V[r] @ cand.T).max(axis=0) for r in ids]).reshape(ids.size, -1)
+    probe = ids if ids.size <= _N_PROBE else rng.choice(ids, size=_N_PROBE, replace=False)
+    pts = np.array([rng.dirichlet(np.full(V[r].shape[0], 0.3)) @ V[r] for r in probe])
+    pc = pts @ cand.T  # (m, k)
+    inside = (mn[None] <= pc[:, None]) & (mx[None] >= pc[:, None])  # (m, n, k)
+    alive = np.ones(inside.shape[:2], dtype=bool)
+    chosen = []
+    for _ in range(N_LEAF_DIRS):  # greedily: the direction that drops the most (point, entry) pairs left
+        k = int(np.argmin((alive[:, :, None] & inside).sum(axis=(0, 1))))
+        chosen.append(k)
+        alive &= inside[:, :, k]
+    return cand[chosen], mn[:, chosen], mx[:, chosen]
+
+
+def _filters_of(task: tuple[np.ndarray, np.ndarray, int]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Filters of a chunk of leaves (``leaf_ptr`` slice, ``leaf_ids``, seed), from the shared vertices."""
+    lp, li, seed = task
+    rows, V = _SHARED["rows"], _SHARED["V"]
+    d = rows[0].shape[1] - 1
+    rng = np.random.default_rng(seed)
+    return [_leaf_filter(li[lp[i] : lp[i + 1]], rows, V, d, rng) for i in range(lp.size - 1)]
+
+
+def build_leaf_filters(
+    trees: SearchTrees,
+    Hc: np.ndarray,
+    Kc: np.ndarray,
+    ptr: np.ndarray,
+    part: np.ndarray,
+    tol: float,
+    workers: int = 2,
+    seed: int = 0,
+) -> LeafFilters:
+    """The interval filters of ``trees`` (vertices of every region enlarged by ``tol``, Qhull; one
+    process per core)."""
+    n, d = ptr.size - 1, Hc.shape[1]
+    chunks = [ch for ch in np.array_split(np.arange(n), max(1, workers * 8)) if ch.size]
+    tasks = []
+    for ch in chunks:
+        a, b = int(ptr[ch[0]]), int(ptr[ch[-1] + 1])
+        tasks.append((Hc[a:b], Kc[a:b] + tol, ptr[ch[0] : ch[-1] + 2] - a))
+    parallel = workers > 1 and n > 200
+    if parallel:
+        with mp.get_context("fork").Pool(workers) as pool:
+            V = [v for out in pool.map(_vertices_of, tasks) for v, _ in out]
+    else:
+        V = [v for t in tasks for v, _ in _vertices_of(t)]
+    rows = [np.hstack([Hc[ptr[r] : ptr[r + 1]], Kc[ptr[r] : ptr[r + 1], None]]) for r in range(n)]
+    L = trees.leaf_ptr.size - 1
+    bounds = np.linspace(0, L, max(2, workers * 8 + 1)).astype(int)
+    ftasks = [
+        (
+            trees.leaf_ptr[a : b + 1] - trees.leaf_ptr[a],
+            trees.leaf_ids[trees.leaf_ptr[a] : trees.leaf_ptr[b]],
+            seed + a,
+        )
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+        if b > a
+    ]
+    _SHARED["rows"], _SHARED["V"] = rows, V
+    try:
+        if parallel:
+            with mp.get_context("fork").Pool(workers) as pool:
+                res = [f for out in pool.map(_filters_of, ftasks) for f in out]
+        else:
+            res = [f for t in ftasks for f in _filters_of(t)]
+    finally:
+        _SHARED.clear()
+    leaf_dir = np.array([r[0] for r in res]).reshape(L, N_LEAF_DIRS, d)
+    lo, hi = _outward(
+        np.vstack([r[1] for r in res]) if res else np.zeros((0, N_LEAF_DIRS)),
+        np.vstack([r[2] for r in res]) if res else np.zeros((0, N_LEAF_DIRS)),
+    )
+    # partitions: the directions (facet normals of its regions, axes) that exclude most of the other
+    # partitions' region centres, bounds over all its regions' vertices
+    S = int(trees.roots.size)
+    rng = np.random.default_rng(seed)
+    centres = np.array([v.mean(axis=0) for v in V]).reshape(n, d)
+    part_dir = np.zeros((S, N_PART_DIRS, d))
+    part_lo = np.full((S, N_PART_DIRS), -np.inf)
+    part_hi = np.full((S, N_PART_DIRS), np.inf)
+    for p in range(S):
+        mine = np.flatnonzero(part == p)
+        if mine.size == 0:
+            part_dir[p, :, 0] = 1.0
+            continue
+        pick = rng.choice(mine, size=min(mine.size, 16), replace=False)
+        cand = np.vstack([rows[r][:, :d] for r in pick] + [np.eye(d), -np.eye(d)])
+        Vp = np.vstack([V[r] for r in mine])
+        bmin, bmax = (Vp @ cand.T).min(axis=0), (Vp @ cand.T).max(axis=0)
+        others = np.flatnonzero(part != p)
+        probe = others if others.size <= 4000 else rng.choice(others, size=4000, replace=False)
+        pc = centres[probe] @ cand.T
+        out = (pc < bmin) | (pc > bmax)  # (probes, k): excluded by that direction
+        alive = np.ones(probe.size, dtype=bool)
+        for m in range(N_PART_DIRS):
+            k = int(np.argmax((out & alive[:, None]).sum(axis=0)))
+            alive &= ~out[:, k]
+            part_dir[p, m] = cand[k]
+            part_lo[p, m], part_hi[p, m] = (
+                bmin[k] - FILTER_MARGIN * (1 + abs(bmin[k])),
+                bmax[k] + FILTER_MARGIN * (1 + abs(bmax[k])),
+            )
+    return LeafFilters(leaf_dir, lo, hi, part_dir, part_lo, part_hi)

@@ -30,6 +30,7 @@ import zstandard
 
 from controllers.hybrid.automaton import Mode
 from controllers.hybrid.explicit import (
+    INSIDE_TOL,
     SUBSYSTEMS,
     BuildOptions,
     Manifold,
@@ -45,7 +46,7 @@ from controllers.hybrid.explicit import (
 )
 from controllers.hybrid.mpc import HybridSpecs, MPCConfig, _SequenceQP, build_specs, mode_sequences
 from controllers.hybrid.parametric import raw_qp
-from controllers.hybrid.search_tree import SearchTrees
+from controllers.hybrid.search_tree import LeafFilters, SearchTrees, build_leaf_filters
 from controllers.model import VehicleModel
 
 log = logging.getLogger("hil-controller.build")
@@ -258,6 +259,7 @@ def build_tables(
         },
     }
     _index_and_write(Path(out), {key: tab for key, (_, tab, _) in tables.items()}, header, workers, command)
+    header["filters"] = write_filters(out, workers)
     return header
 
 
@@ -322,6 +324,7 @@ def index_tables(path: str | Path, workers: int = 2, command: str = "") -> dict[
     for t in tables.values():
         t.trees = None
     _index_and_write(path, tables, header, workers, command)
+    header["filters"] = write_filters(path, workers)
     return header
 
 
@@ -438,7 +441,74 @@ def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Ta
         raise TableError(f"{path}: built for horizon N = {got.get('N')}, this controller has N = {N}")
     if header.get("fingerprint") != _cached_fingerprint(specs, N):
         raise TableError(f"{path}: problem fingerprint differs (mpc.py's QPs or references changed): rebuild")
-    return _tables_of(path, npz, specs)
+    tables = _tables_of(path, npz, specs)
+    _attach_filters(path, str(header.get("sha256", "")), tables)
+    return tables
+
+
+# --------------------------------------------------------------------------------------------------
+# interval filters (search_tree.LeafFilters): a file beside the table, keyed by the table's sha256
+
+_FILTER_FIELDS = ("leaf_dir", "lo", "hi", "part_dir", "part_lo", "part_hi")
+
+
+def filters_path(path: str | Path) -> Path:
+    """x.npz.zst -> x.filters.npz (the search trees' interval filters of that table file)."""
+    p = Path(path)
+    return p.with_name(p.name.removesuffix(".zst").removesuffix(".npz") + ".filters.npz")
+
+
+def _attach_filters(path: Path, sha256: str, tables: dict[str, dict[Mode, Table]]) -> None:
+    """Give each table its filters when the filter file is there and was made for this table file
+    (else the lookup tests every leaf entry: the same answers, slower)."""
+    fp = filters_path(path)
+    try:
+        with np.load(fp, allow_pickle=False) as z:
+            if str(z["table_sha256"]) != sha256:
+                return
+            got = {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError, EOFError):
+        return
+    for by_mode in tables.values():
+        for t in by_mode.values():
+            name = t.spec.key.replace("/", "_")
+            if t.trees is None or f"{name}/lo" not in got:
+                continue
+            flt = LeafFilters(**{f: got[f"{name}/{f}"] for f in _FILTER_FIELDS})
+            if (
+                flt.lo.shape[0] == t.trees.leaf_ids.size
+                and flt.leaf_dir.shape[0] == t.trees.leaf_ptr.size - 1
+            ):
+                t.filters = flt
+                t._kernel = None
+
+
+def write_filters(path: str | Path, workers: int = 2) -> dict[str, Any]:
+    """Compute the interval filters of the table file ``path`` and write them beside it."""
+    path = Path(path)
+    header, npz = _read(path)
+    model = VehicleModel.from_mapping({k: v for k, v in header["problem"]["model"].items() if v is not None})
+    specs = build_specs(model, MPCConfig(**header["problem"]["config"]), int(header["problem"]["N"]))
+    arrays: dict[str, np.ndarray] = {"table_sha256": np.array(header["sha256"])}
+    stats: dict[str, Any] = {}
+    with _progress(6, "interval filters") as advance:
+        for by_mode in _tables_of(path, npz, specs).values():
+            for t in by_mode.values():
+                t1 = time.process_time()
+                tr = t.index(workers)
+                flt = build_leaf_filters(tr, t.Hc, t.Kc, t.ptr, t.part, INSIDE_TOL, workers)
+                name = t.spec.key.replace("/", "_")
+                for f in _FILTER_FIELDS:
+                    arrays[f"{name}/{f}"] = np.asarray(getattr(flt, f))
+                stats[t.spec.key] = {"cpu_seconds_main": time.process_time() - t1}
+                log.info(
+                    "%s: interval filters in %.1f s CPU (main process)",
+                    t.spec.key,
+                    stats[t.spec.key]["cpu_seconds_main"],
+                )
+                advance()
+    np.savez_compressed(filters_path(path), **arrays)  # type: ignore[arg-type]
+    return {"out": str(filters_path(path)), "tables": stats}
 
 
 def build_main(argv: list[str] | None = None) -> int:
@@ -458,17 +528,28 @@ def build_main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--index-only", action="store_true", help="only recompute the search trees of the existing --out file"
     )
+    p.add_argument(
+        "--filters-only",
+        action="store_true",
+        help="only compute the interval filters of the existing --out file",
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
     cmd = "hil-controller build " + " ".join(argv if argv is not None else sys.argv[2:])
-    if args.index_only:
+    if args.index_only or args.filters_only:
         target = Path(args.out) if args.out else default_table_path(VehicleModel().N)
         try:
-            header = index_tables(target, args.workers, cmd.strip())
+            if args.filters_only:
+                index, filt = None, write_filters(target, args.workers)
+            else:
+                header = index_tables(target, args.workers, cmd.strip())
+                index, filt = header["index"], header["filters"]
         except TableError as exc:
             sys.stderr.write(f"hil-controller build: {exc}\n")
             return 2
-        sys.stdout.write(json.dumps({"out": str(target), "index": header["index"]}, default=float) + "\n")
+        sys.stdout.write(
+            json.dumps({"out": str(target), "index": index, "filters": filt}, default=float) + "\n"
+        )
         return 0
     model = VehicleModel.from_yaml(args.model) if args.model else VehicleModel()
     if args.horizon:
