@@ -14,16 +14,17 @@ from pathlib import Path
 import pytest
 import yaml
 
-from controllers.hybrid.export_c import c_compiler
+from tests._cexport import c_controller_binary
 
 ROOT = Path(__file__).resolve().parents[1]
 # |C - hybrid-explicit| per check (units of the check); the C controller has no online solver, and its
-# fallback where no region holds the state is the mode's LQR law (docs/explicit-law.md). contact_speed: the
-# Python law also begins its touch-down when the blackout's estimated gap is within its 1-sigma (issue 18
-# item 17), which the C port does not have yet: in the blackout it touches at 0.147 m/s, the C law at 0.089.
+# fallback where no region holds the state is the mode's LQR law (docs/explicit-law.md). Both begin the
+# touch-down also when the blackout's estimated gap is within the estimate's 1-sigma (issue 18 item 17):
+# measured contact speeds C / Python 0.0921 / 0.0872 m/s (dock_wall), 0.1439 / 0.1469 m/s
+# (dock_position_loss); before the C port had that rule, 0.089 against 0.147 m/s.
 TOLERANCE = {
     "contact_established": 0.5,  # s
-    "contact_speed": 0.1,  # m/s
+    "contact_speed": 0.01,  # m/s
     "docked_for": 0.5,  # s
     "no_rebound": 0.005,  # m
     "min_force_in_contact": 0.1,  # N
@@ -39,14 +40,8 @@ TOLERANCE = {
 
 @pytest.fixture(scope="module")
 def c_controller() -> Path:
-    if c_compiler() is None:
-        pytest.skip("no C compiler ($CC, cc, gcc or clang) on PATH")
-    from controllers.hybrid.bench_c import build_library, link_with_library
-
-    lib = build_library()
-    return link_with_library(
-        lib, [ROOT / "examples/c_explicit/controller.c"], lib / "c_explicit", mavlink=True
-    )
+    """The compiled controller (built once per session, tests/_cexport.py; skipped without a C compiler)."""
+    return c_controller_binary()
 
 
 def _run(scenario: str, controller: str, out: Path) -> dict[str, dict[str, float]]:

@@ -16,6 +16,7 @@ import pytest
 from controllers.hybrid.bench_c import compare_c
 from controllers.hybrid.export_c import c_compiler
 from controllers.hybrid.tables import default_table_path, header_path
+from tests._cexport import c_build, verify_draw
 
 NO_CC = c_compiler() is None
 N_VERIFY = 10_000
@@ -27,7 +28,8 @@ FLOAT32_MAX_DU = 1e-6  # rad (lon/lat) or N (alt)
 @pytest.mark.skipif(NO_CC, reason="no C compiler ($CC, cc, gcc or clang) on PATH")
 @pytest.mark.timeout(1800)
 def test_c_library_agrees_with_python_kernel() -> None:
-    res = compare_c(N_VERIFY, seed=0)
+    c_build(False)
+    res = compare_c(N_VERIFY, seed=0, drawn=verify_draw(N_VERIFY))
     for sub in ("lon", "lat", "alt"):
         r = res[sub]
         # the --verify draw (verify_explicit's: N + N/20 + 50 feasible states); lon's table answers 9,131 of
@@ -42,7 +44,8 @@ def test_c_library_agrees_with_python_kernel() -> None:
 @pytest.mark.skipif(NO_CC, reason="no C compiler ($CC, cc, gcc or clang) on PATH")
 @pytest.mark.timeout(1800)
 def test_c_library_float32_within_stated_bound() -> None:
-    res = compare_c(N_VERIFY, seed=0, float32=True)
+    c_build(True)
+    res = compare_c(N_VERIFY, seed=0, float32=True, drawn=verify_draw(N_VERIFY))
     for sub in ("lon", "lat", "alt"):
         r = res[sub]
         assert r["same_region"] == r["cases"], r

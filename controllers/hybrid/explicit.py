@@ -670,6 +670,14 @@ class ExplicitMPC:
         for m, t in tables.items():
             for j, si in enumerate(t.seq_index):
                 self._parts[(m, int(si))] = j
+        # per table and partition, its regions' id range [lo, hi)
+        self._ranges = {
+            m: [
+                (int(np.searchsorted(t.part, j)), int(np.searchsorted(t.part, j, side="right")))
+                for j in range(t.seq_index.size)
+            ]
+            for m, t in tables.items()
+        }
 
     def law(
         self, x0: np.ndarray, mode: Mode, ref: MPCReference, sequence_index: int | None = None
@@ -703,9 +711,15 @@ class ExplicitMPC:
         open_parts = self._open[mode]
         if open_parts:
             # a truncated partition (build time cap) without a region here may still hold the optimum:
-            # solve that one sequence online and compare full costs (same selection as HybridMPC.solve)
-            held = set(t.part[t.last_hits].tolist())
-            missing = [p for p in open_parts if p not in held and part in (-1, p)]
+            # solve that one sequence online and compare full costs (same selection as HybridMPC.solve);
+            # partitions are contiguous id ranges, so a hit h is in p when lo_p <= h < hi_p
+            hits = t.last_hits.tolist()
+            ranges = self._ranges[mode]
+            missing = [
+                p
+                for p in open_parts
+                if part in (-1, p) and not any(ranges[p][0] <= h < ranges[p][1] for h in hits)
+            ]
             if missing:
                 self.n_partial_online += 1
                 zeta, theta = t.parameters(x0, ref)  # type: ignore[misc]  # on the manifold (checked above)
@@ -721,7 +735,8 @@ class ExplicitMPC:
                         best_J, best_u, ok, r, si_online = cost, _clip(float(U[0]), t.u_max), True, -1, si_j
                 if r == -1 and ok:
                     return best_u, True, si_online, -1
-        si = int(t.seq_index[t.part[r]]) if ok else -1
+        if self.method == "sequential":
+            si = int(t.seq_index[t.part[r]]) if ok else -1
         return u, ok, si, r
 
     def solve(

@@ -297,7 +297,7 @@ typedef struct {
 } solution;
 
 typedef struct {
-    int mode, have_force, have_plan, have_touchdown;
+    int mode, have_force, have_plan, have_touchdown, touchdown_unsure;
     double xdot_prev, force, u_prev[3];
     long tick, plan_tick, plan_k, touchdown_tick;
     long n_fallback, n_out_of_domain, n_touchdown;
@@ -360,6 +360,7 @@ static int next_mode(int mode, int s, double xdot, double xdot_prev)
 
 typedef struct {
     double x_lon[4], x_lat[4], x_alt[2], psi, yaw_ref;
+    double sigma_x; /* 1-sigma of x_lon[0] (m): grows while mocap is lost; 0 without a surface */
     int contact, tactile_fresh;
     el_reference ref;
 } law_input;
@@ -370,14 +371,23 @@ typedef struct {
     int touchdown;
 } law_output;
 
-static int touchdown_phase(law *L, int mode, const solution *s_lon, const double *x_lon, int fresh)
+/* HybridOnline._touchdown_phase: the touch-down begins when the docking plan touches within
+ * TOUCHDOWN_STEPS samples, or, approaching through a blackout, when the estimated gap is within the
+ * estimate's 1-sigma (sigma_x) and that exceeds those samples' travel (issue 18 item 17) */
+static int touchdown_phase(law *L, int mode, const solution *s_lon, const double *x_lon, int fresh, double sigma_x)
 {
     const long N = el_model.N;
+    int unsure, expired;
+    double travel;
     if (mode == PI || !fresh || !(finite(x_lon[0]) && finite(x_lon[1]) && finite(x_lon[2]) && finite(x_lon[3]))) {
         L->have_touchdown = L->have_plan = 0;
         return 0;
     }
-    if (L->have_touchdown && L->tick - L->touchdown_tick >= N) L->have_touchdown = 0;
+    unsure = sigma_x > 0.0 && -x_lon[0] <= sigma_x; /* the surface may be here already */
+    /* no contact within a horizon: plan afresh, but not while a touch-down begun on the uncertainty is
+       still within it */
+    expired = L->have_touchdown && L->tick - L->touchdown_tick >= N;
+    if (expired && !(L->touchdown_unsure && unsure)) L->have_touchdown = 0;
     if (s_lon->feasible) {
         long k = ff_steps(s_lon->sequence);
         L->have_plan = 1 <= k && k < N;
@@ -388,6 +398,14 @@ static int touchdown_phase(law *L, int mode, const solution *s_lon, const double
         L->plan_k - (L->tick - L->plan_tick) <= TOUCHDOWN_STEPS) {
         L->have_touchdown = 1;
         L->touchdown_tick = L->tick;
+    }
+    travel = x_lon[1] * TOUCHDOWN_STEPS * el_model.Ts;
+    if (!L->have_touchdown) {
+        L->touchdown_unsure = 0.0 < travel && travel < sigma_x && unsure;
+        if (L->touchdown_unsure) {
+            L->have_touchdown = 1;
+            L->touchdown_tick = L->tick;
+        }
     }
     return L->have_touchdown;
 }
@@ -429,7 +447,7 @@ static law_output law_step(law *L, const law_input *in)
     el_lon_parameters(&ref, x_lon, v);
     o.lon = solve(L, 0, mode, x_lon, v, -1);
     seq = o.lon.feasible ? o.lon.sequence : -1;
-    o.touchdown = touchdown_phase(L, mode, &o.lon, x_lon, in->tactile_fresh);
+    o.touchdown = touchdown_phase(L, mode, &o.lon, x_lon, in->tactile_fresh, finite(in->sigma_x) ? in->sigma_x : 0.0);
     if (o.touchdown) {
         double x_pin[4];
         L->n_touchdown++;
@@ -570,6 +588,11 @@ static void tick(node *nd, long long t_us)
     in.psi = rpy[2];
     in.contact = est_contact(e);
     in.tactile_fresh = est_tactile_age_s(e) <= e->tactile_timeout_s;
+    { /* the estimator's sigma_pos (largest axis), as controllers/runtime.py passes it */
+        const double P0 = e->P[0][0] > e->P[1][0] ? (e->P[0][0] > e->P[2][0] ? e->P[0][0] : e->P[2][0])
+                                                  : (e->P[1][0] > e->P[2][0] ? e->P[1][0] : e->P[2][0]);
+        in.sigma_x = have_xs ? sqrt(P0) : 0.0;
+    }
     t0 = monotonic_s();
     o = law_step(&nd->law, &in);
     solve_us = (monotonic_s() - t0) * 1e6;
