@@ -813,6 +813,9 @@ def export_c(
         )
 
     hdr.write_text(header("not measured"))
+    d_max, t_max = max(x["d"] for x in dims_all), max(x["t"] for x in dims_all)
+    nv_max, f_max = max(x["nv"] for x in dims_all), max(x["n_fdir"] for x in dims_all)
+    stack = 8 * (d_max + t_max + nv_max + f_max) + 4 * max(x["max_leaf"] for x in dims_all)
     files.insert(0, hdr)
     sizes: dict[str, tuple[int, int, int]] = {}
     flash = ram = None
@@ -825,7 +828,8 @@ def export_c(
             hdr.write_text(
                 header(
                     f"flash (text + data) {flash} bytes, RAM (data + bss) {ram} bytes; text per object: {per}"
-                    "\n *   (plus the caller's stack: el_evaluate keeps zeta, theta and scalars, < 300 bytes)"
+                    f"\n *   (plus the caller's stack: el_evaluate's arrays take {stack} bytes: zeta, theta, v - v_c,"
+                    " the leaf filters' sums and one leaf's hit buffer)"
                 )
             )
         if not keep_objects:
