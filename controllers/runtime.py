@@ -77,12 +77,14 @@ def open_link(url: str, key_file: str | None = None) -> Link:
         harness = _address(u.host, u.port)
         # Only the harness drives the controller: a stranger's SYSTEM_TIME would make it answer ticks
         # that were never sent, and its sensor frames would steer the estimate (found by hil.fuzz).
+        # Pinned: the socket is connected to the harness, so a stranger's flood never fills its queue.
         link = MavlinkEndpoint(
             protocol.PLANT_SYSTEM,
             protocol.CONTROLLER_COMPONENT,
             (bind, 0),
-            remote=(u.host, u.port),
+            remote=harness,
             accept=lambda addr: addr == harness,
+            pin=True,
         )
     else:
         try:
@@ -365,6 +367,9 @@ def serve(
                     continue
                 connected = True
                 rt.handle(f.msg)
+            refused_new = getattr(link, "refused_new", None)
+            while refused_new:
+                log.warning("refusing datagrams from %s (not the harness)", refused_new.pop(0))
             if link.stats.rx_bad > bad_seen:
                 log.warning("bad frames received: %d so far", link.stats.rx_bad)
                 bad_seen = link.stats.rx_bad

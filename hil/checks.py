@@ -39,6 +39,7 @@ class Trace:
     ink: list[np.ndarray] = field(default_factory=list)  # pen tip (world) at samples with front-pad contact
     ink_t: list[float] = field(default_factory=list)
     deadline_misses: int = 0
+    link_drops: int = 0  # link datagrams the kernel dropped on the plant's or the unit's socket
     # the link's timing per tick (hil.runner): wall s; utilisation of the serial byte budget (0..1)
     answer_latency_s: list[float] = field(default_factory=list)
     step_lateness_s: list[float] = field(default_factory=list)
@@ -107,6 +108,7 @@ BOUNDS: dict[type, tuple[str, str]] = {
     sc.FinalPosition: ("tol_m", "m"),
     sc.MaxTilt: ("bound_deg", "deg"),
     sc.DeadlineMisses: ("max", "ticks"),
+    sc.LinkDrops: ("max", "datagrams"),
     sc.ContactEstablished: ("before_s", "s"),
     sc.ContactSpeed: ("max_m_s", "m/s"),
     sc.DockedFor: ("min_s", "s"),
@@ -399,6 +401,9 @@ def evaluate(checks: list[Any], trace: Trace, final_ref: np.ndarray) -> list[Che
         elif isinstance(c, sc.DeadlineMisses):
             m = trace.deadline_misses
             out.append(_result(c.name or "deadline_misses", m, c.max, m <= c.max, "ticks"))
+        elif isinstance(c, sc.LinkDrops):
+            m = trace.link_drops
+            out.append(_result(c.name or "link_drops", m, c.max, m <= c.max, "datagrams"))
         elif isinstance(c, LatencyP99 | MaxStepLateness):
             out.append(_timing(c, trace))
         elif isinstance(c, FAULT_CHECKS):

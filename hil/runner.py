@@ -765,12 +765,15 @@ class Runner:
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+            self._count_drops()  # before the controller stops: its socket's counter goes with it
             self._stop_controller()
             for hook in self.end_hooks:
                 hook(self)
             self._record_histograms()
         # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
         self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
+        st = self.link.stats
+        self.trace.link_drops = st.rx_dropped + st.peer_rx_dropped
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
         if self.external:
@@ -803,7 +806,7 @@ class Runner:
         if u.scheme == "udp":
             try:
                 link = MavlinkEndpoint(
-                    sysid, comp, (u.host, u.port), remote=self.peer_addr, accept=self._accept
+                    sysid, comp, (u.host, u.port), remote=self.peer_addr, accept=self._accept, pin=True
                 )
             except OSError as exc:
                 raise ScenarioError(f"link {u}: cannot bind ({exc.strerror or exc})") from None
@@ -836,6 +839,25 @@ class Runner:
             return False
         owned = udp_port_owned_by(addr[1], self.proc.pid)
         return True if owned is None else owned  # no /proc (not Linux): the first peer, as before
+
+    def _count_drops(self) -> None:
+        """The kernel's drops of link datagrams on the plant's socket (the unit's datagrams) and on the
+        unit's socket (ours), into link_stats, with a /log warning when there were any: a lockstep run
+        that lost frames may have answered every tick and still not be the run its seed makes."""
+        link = self.link
+        if not isinstance(link, MavlinkEndpoint) or link.remote is None or not is_loopback(link.remote[0]):
+            return
+        st = link.stats
+        st.rx_dropped = udp_drops(link.port, link.remote[1]) or 0
+        st.peer_rx_dropped = udp_drops(link.remote[1], link.port) or 0
+        if st.rx_dropped or st.peer_rx_dropped:
+            self.log(
+                "warning",
+                f"link: the kernel dropped {st.rx_dropped} of the unit's datagrams on the plant's socket and "
+                f"{st.peer_rx_dropped} of the plant's on the unit's socket (full receive buffers)"
+                + (": this lockstep run may not be the one its seed makes" if self.lockstep else "")
+                + "; counted in link_stats rx_dropped / peer_rx_dropped",
+            )
 
     def _log_refused(self) -> None:
         link = self.link
@@ -1044,8 +1066,9 @@ class Runner:
         extra = st.rx_refused + st.rx_over_budget - self._unwanted_at_tick
         spent = isinstance(link, MavlinkEndpoint) and link.rx_budget is not None and link.rx_budget <= 0
         # a flood on the unit's own port drops the harness's tick there (its socket, not ours, is full)
-        remote = link.remote if isinstance(link, MavlinkEndpoint) else None
-        drops = udp_drops(remote[1]) if remote is not None and is_loopback(remote[0]) else None
+        drops = None
+        if isinstance(link, MavlinkEndpoint) and link.remote is not None and is_loopback(link.remote[0]):
+            drops = udp_drops(link.remote[1], link.port)
         if extra < FLOOD_DATAGRAMS and not spent and not drops:
             return None
         return (
@@ -1095,7 +1118,10 @@ class Runner:
         t = self.plant.t_us
         for r in v.checks:
             rec.write_json(topics.ASSERTIONS, t, r.as_dict())
-        rec.write_json(topics.VERDICT, t, {"passed": v.passed, "reason": v.reason, "exit_code": v.exit_code})
+        out: dict[str, Any] = {"passed": v.passed, "reason": v.reason, "exit_code": v.exit_code}
+        if self.trace.link_drops:  # the kernel lost link datagrams: said beside the verdict
+            out["link_drops"] = self.trace.link_drops
+        rec.write_json(topics.VERDICT, t, out)
         if self.link is not None:
             self.log("info", f"link counters: {self.link.stats.as_dict()}")
         rec.add_metadata(

@@ -346,6 +346,15 @@ class DeadlineMisses(_Check):
     max: int = Field(0, ge=0)
 
 
+class LinkDrops(_Check):
+    """Link datagrams the kernel dropped on the plant's or the unit's socket (full receive buffers; UDP on
+    loopback): a lockstep run that lost frames may have answered every tick and still not be the run its
+    seed makes."""
+
+    type: Literal["link_drops"]
+    max: int = Field(0, ge=0)
+
+
 class ContactEstablished(_Check):
     """A pad touches the surface before ``before_s``."""
 
@@ -463,6 +472,7 @@ CheckCfg = Annotated[
     FinalPosition
     | MaxTilt
     | DeadlineMisses
+    | LinkDrops
     | ContactEstablished
     | ContactSpeed
     | DockedFor

@@ -152,7 +152,10 @@ class LinkStats:
     refused for a missing or wrong signature; ``rx_refused``: datagrams from a source that is not the
     peer (see ``refused_by_source``); ``rx_over_budget``: datagrams left unread because the tick's receive
     budget was spent; ``tx_over_budget``: frames the link did not send because the tick's byte budget
-    (serial) was spent.
+    (serial) was spent; ``rx_refused_dropped``: strangers' datagrams the kernel dropped on a pinned
+    endpoint's stranger socket (:mod:`hil.links.udp`); ``rx_dropped``: the peer's datagrams the kernel
+    dropped on this end's socket, and ``peer_rx_dropped`` ours dropped on the peer's (loopback only),
+    both read from /proc at the end of a run (lockstep determinism needs both 0).
     """
 
     rx_datagrams: int = 0
@@ -165,6 +168,9 @@ class LinkStats:
     rx_refused: int = 0
     rx_over_budget: int = 0
     tx_over_budget: int = 0
+    rx_refused_dropped: int = 0
+    rx_dropped: int = 0
+    peer_rx_dropped: int = 0
     refused_by_source: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:

@@ -80,12 +80,17 @@ def udp_port_owned_by(port: int, pid: int) -> bool | None:
     return any(inodes & socket_inodes(p) for p in process_tree(pid))
 
 
-def udp_drops(port: int) -> int | None:
+def udp_drops(port: int, remote_port: int | None = None) -> int | None:
     """Datagrams the kernel dropped on the sockets bound to local UDP ``port`` (a full receive buffer:
-    a flood), from the ``drops`` column of /proc/net/udp (``udp6``); None when /proc cannot tell."""
+    a flood), from the ``drops`` column of /proc/net/udp (``udp6``); None when /proc cannot tell.
+
+    With ``remote_port``: only the socket connected to that port (a pinned endpoint's, see
+    :mod:`hil.links.udp`: its drops are the peer's datagrams lost), or, when no socket on ``port`` is
+    connected to it, the unconnected ones (an endpoint that was never pinned)."""
     if not os.path.exists("/proc/net/udp"):
         return None
-    total = 0
+    connected = unconnected = 0
+    found = False
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         try:
             lines = Path(table).read_text().splitlines()[1:]
@@ -93,6 +98,12 @@ def udp_drops(port: int) -> int | None:
             continue
         for line in lines:
             cols = line.split()
-            if len(cols) >= 13 and int(cols[1].rsplit(":", 1)[1], 16) == port:
-                total += int(cols[12])
-    return total
+            if len(cols) < 13 or int(cols[1].rsplit(":", 1)[1], 16) != port:
+                continue
+            rport = int(cols[2].rsplit(":", 1)[1], 16)
+            if remote_port is None or rport == 0:
+                unconnected += int(cols[12])
+            elif rport == remote_port:
+                connected += int(cols[12])
+                found = True
+    return connected if found else unconnected

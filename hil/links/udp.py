@@ -8,6 +8,13 @@ other source is refused before it is parsed: counted per source, never decoded, 
 
 A receive call reads a bounded number of datagrams, so a flood can never keep the caller from looking at
 its wall-clock deadline; per tick the caller may also cap the total (:meth:`MavlinkEndpoint.new_tick`).
+
+A *pinned* endpoint (``pin=True``: the plant's link and the controller's) ``connect()``s its socket to the
+peer once the peer is known, so the kernel queues only the peer's datagrams on it and a stranger's flood
+never competes for its queue. A second socket on the same port (``SO_REUSEPORT`` on both; Linux prefers
+the connected socket for the peer's 4-tuple) takes everyone else's datagrams; a few are read per poll
+(:data:`STRANGERS_PER_POLL`) and counted per source, and what the kernel dropped of the rest is counted
+from that socket's drop counter (``SO_RXQ_OVFL``) as ``rx_refused_dropped``.
 """
 
 from __future__ import annotations
@@ -27,6 +34,9 @@ _MAX_DATAGRAM = 8192
 READ_PER_POLL = 512
 #: new source addresses checked against the accept policy per tick at most (a /proc scan each)
 CHECKS_PER_TICK = 16
+#: stranger datagrams a pinned endpoint reads per poll at most (counted per source, never parsed)
+STRANGERS_PER_POLL = 64
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the socket's drop counter with each datagram
 
 
 def is_loopback(host: str) -> bool:
@@ -56,11 +66,17 @@ class MavlinkEndpoint(MavlinkCodec):
         bind: tuple[str, int] = (LOOPBACK, 0),
         remote: tuple[str, int] | None = None,
         accept: Callable[[tuple[str, int]], bool] | None = None,
+        pin: bool = False,
     ) -> None:
         super().__init__(system, component)
         family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        # pinned: connect() to the peer once known (see the module docstring); strangers on a second socket
+        self.pin = pin and hasattr(socket, "SO_REUSEPORT")
+        self.strangers: socket.socket | None = None
+        if self.pin:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.remote = remote
@@ -74,6 +90,8 @@ class MavlinkEndpoint(MavlinkCodec):
         self._checks_left = CHECKS_PER_TICK
         self._out: list[bytes] = []
         self._out_len = 0
+        if self.pin and remote is not None:
+            self._pin(remote)
 
     @property
     def port(self) -> int:
@@ -122,6 +140,45 @@ class MavlinkEndpoint(MavlinkCodec):
         with contextlib.suppress(OSError):
             self.sock.sendto(data, self.remote)
 
+    def _pin(self, addr: tuple[str, int]) -> None:
+        """Connect the socket to ``addr`` (the kernel then queues only its datagrams there) and open the
+        stranger socket beside it on the same port. Any failure leaves the endpoint as it was (unpinned):
+        the accept check still refuses strangers, only without the kernel's help."""
+        if self.strangers is not None:
+            return
+        try:
+            self.sock.connect(addr)
+        except OSError:
+            return
+        s = socket.socket(self.sock.family, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            s.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            s.bind(self.sock.getsockname()[:2])
+        except OSError:
+            s.close()
+            return
+        s.setblocking(False)
+        self.strangers = s
+
+    def _read_strangers(self) -> None:
+        """Count up to :data:`STRANGERS_PER_POLL` stranger datagrams per source (never parsed) and the
+        kernel's drops of the rest."""
+        s = self.strangers
+        if s is None:
+            return
+        st = self.stats
+        for _ in range(STRANGERS_PER_POLL):
+            try:
+                data, anc, _flags, addr = s.recvmsg(1, socket.CMSG_SPACE(4))
+            except OSError:  # empty (BlockingIOError), or an ICMP error of an earlier send
+                break
+            for level, kind, val in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(val) >= 4:
+                    st.rx_refused_dropped = int.from_bytes(val[:4], "little")
+            st.rx_datagrams += 1
+            self._refuse((addr[0], addr[1]))
+
     def _accepted(self, addr: tuple[str, int]) -> bool:
         known = self._sources.get(addr)
         if known is not None:
@@ -155,6 +212,7 @@ class MavlinkEndpoint(MavlinkCodec):
         """What has arrived from accepted sources, waiting up to ``timeout_s`` (wall clock) for the first
         datagram; reads at most :data:`READ_PER_POLL` datagrams (and what is left of the tick's budget)."""
         out: list[Received] = []
+        self._read_strangers()
         if self.rx_budget is not None and self.rx_budget <= 0:
             if timeout_s > 0:
                 select.select([], [], [], timeout_s)  # the caller's deadline still passes
@@ -187,6 +245,8 @@ class MavlinkEndpoint(MavlinkCodec):
                 frames = [f for f in frames if f.error != "Invalid signature"]
             if (self.remote is None or self.follow_peer) and any(f.msg is not None for f in frames):
                 self.remote = src
+                if self.pin:
+                    self._pin(src)
             out.extend(frames)
         if self.rx_budget is not None:
             self.rx_budget -= read
@@ -196,3 +256,5 @@ class MavlinkEndpoint(MavlinkCodec):
 
     def close(self) -> None:
         self.sock.close()
+        if self.strangers is not None:
+            self.strangers.close()

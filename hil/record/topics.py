@@ -164,7 +164,14 @@ JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
             "A fault's start/end (sim s) and its effect counters (frames suppressed, bytes altered, ...)",
         ),
     ),
-    VERDICT: ("hil.Verdict", _obj({"passed": _BOOL, "reason": _STR, "exit_code": _INT}, "Run verdict")),
+    VERDICT: (
+        "hil.Verdict",
+        _obj(
+            # link_drops: only when the kernel dropped link datagrams (hil.runner)
+            {"passed": _BOOL, "reason": _STR, "exit_code": _INT, "link_drops": _INT},
+            "Run verdict",
+        ),
+    ),
 }
 
 
