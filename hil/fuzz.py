@@ -240,7 +240,10 @@ class AttackReport:
     controller_ticks: int = 0  # /ctrl/internal frames recorded (one per answered tick)
     gcs_frames: int = 0  # gcs->plant frames recorded on /bus/mavlink/raw
     gcs_bad_frames: int = 0
-    gcs_acks: dict[str, int] = field(default_factory=dict)  # COMMAND_ACK results sent back
+    gcs_acks: dict[str, int] = field(default_factory=dict)  # COMMAND_ACK results recorded
+    gcs_unrecorded: int = 0  # GCS frames (and answers) past the recording bound (hil.gcs), counted only
+    link_drops: int = 0  # link datagrams the kernel dropped on the plant's or the unit's socket
+    sent_during_run: bool | None = None  # every target port got all N datagrams before the run ended
     harness_survived: bool = True  # the run returned a verdict and the recording has it
     controller_survived: bool = True  # no controller exit/error verdict, no traceback in its log
     truth_identical: bool | None = None  # /sim/truth/* byte-identical to the unattacked run
@@ -352,6 +355,10 @@ def fuzz_run(
         rep.gcs_acks[name] = rep.gcs_acks.get(name, 0) + 1
     verdicts = topic(topics.VERDICT)
     rep.harness_survived = harness_ok and verdicts is not None and verdicts.count == 1
+    if verdicts is not None and verdicts.count:
+        last = verdicts.json()[-1]
+        rep.gcs_unrecorded = int(last.get("gcs_unrecorded", 0))
+        rep.link_drops = int(last.get("link_drops", 0))
     log = res.recording.with_suffix(".controller.log")
     tb = log.exists() and "Traceback" in log.read_text(errors="replace")
     rep.controller_survived = not tb and not v.reason.startswith(("controller error", "controller exited"))
@@ -360,12 +367,17 @@ def fuzz_run(
     return rep
 
 
-def _short(path: Path, duration_s: float | None, tmp: Path) -> Path:
-    """``path`` as it is, or a copy with ``duration_s`` (a shorter run for tests)."""
-    if duration_s is None:
+def _short(path: Path, duration_s: float | None, tmp: Path, max_rtf: float | None = None) -> Path:
+    """``path`` as it is, or a copy with ``duration_s`` (a shorter run for tests) and ``gcs.max_rtf``
+    (a lockstep run paced to that real-time factor, so that N datagrams fit in its wall time; the flight,
+    and so the truth topics, are the same at any pace)."""
+    if duration_s is None and max_rtf is None:
         return path
     data = yaml.safe_load(path.read_text())
-    data["duration_s"] = duration_s
+    if duration_s is not None:
+        data["duration_s"] = duration_s
+    if max_rtf is not None:
+        data.setdefault("gcs", {})["max_rtf"] = max_rtf
     copy = tmp / path.name
     copy.write_text(yaml.safe_dump(data))
     return copy
@@ -380,13 +392,14 @@ def bench_fuzz(
     duration_s: float | None = None,
     on_report: Callable[[AttackReport], None] | None = None,
     target_sets: list[tuple[str, ...]] | None = None,
+    max_rtf: float | None = None,
 ) -> dict[str, Any]:
     """Each scenario unattacked, then under each mix with ``n`` datagrams to each port alone and to all
-    three at once (or ``target_sets``); the figures.
+    three at once (or ``target_sets``); the figures. ``max_rtf`` paces every run (see :func:`_short`).
 
-    ``ok``: every attacked run survived (harness and controller) and ended PASS or "link flooded"; a spoof
-    run that passed has truth topics byte-identical to the unattacked run's, and one that ended "link
-    flooded" a byte-identical prefix of them (the flight was the same up to where the flood ended it).
+    ``ok``: every attacked run survived (harness and controller), got all ``n`` datagrams per target
+    port while it ran (``sent_during_run``), and ended PASS, or for the hostile mix "link flooded"; a
+    spoof run passed with truth topics byte-identical to the unattacked run's.
     """
     runs: list[dict[str, Any]] = []
     ok = True
@@ -394,7 +407,7 @@ def bench_fuzz(
         target_sets = [(p,) for p in PORTS] + [PORTS]
     with tempfile.TemporaryDirectory() as tmp:
         for path in scenarios:
-            sc_path = _short(path, duration_s, Path(tmp))
+            sc_path = _short(path, duration_s, Path(tmp), max_rtf)
             clean = fuzz_run(sc_path, out / "clean", None, 0, seed)
             reference = truth_bytes(Path(clean.recording)) if clean.recording else {}
             if on_report is not None:
@@ -410,14 +423,13 @@ def bench_fuzz(
                             v == reference[k][: len(v)] for k, v in got.items()
                         )
                     flooded = rep.verdict.startswith("link flooded")
+                    rep.sent_during_run = all(rep.sent.get(t, 0) >= n for t in targets)
                     good = (
                         rep.harness_survived
                         and rep.controller_survived
-                        and (rep.passed or flooded)
-                        and (
-                            mix != "spoof"
-                            or bool(rep.truth_identical if rep.passed else rep.truth_prefix_identical)
-                        )
+                        and rep.sent_during_run
+                        and (rep.passed if mix == "spoof" else rep.passed or flooded)
+                        and (mix != "spoof" or bool(rep.truth_identical))
                     )
                     ok = ok and good
                     if on_report is not None:

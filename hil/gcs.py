@@ -14,7 +14,12 @@ and while lockstep waits for the controller:
 | gcs->plant  | COMMAND_LONG / COMMAND_INT      | MAV_CMD_INJECT_FAILURE (420): COMMAND_ACK ACCEPTED or UNSUPPORTED; DENIED for a non-finite or out-of-range param; any other command: UNSUPPORTED |
 | gcs->plant  | PARAM_REQUEST_LIST / _READ / PARAM_SET | PARAM_VALUE (SYS_FAILURE_EN = 1, int32 bytewise; read-only) |
 
-Everything crossing this socket is recorded on /bus/mavlink/raw as ``gcs->plant`` / ``plant->gcs``.
+What crosses this socket is recorded on /bus/mavlink/raw as ``gcs->plant`` / ``plant->gcs``, bounded:
+the port is open to anyone, so of each source's frames of one kind (message type, or "bad") the first
+:data:`RECORD_FIRST` are recorded, then one per sim second (a GCS's 1 Hz HEARTBEAT stays whole); the
+rest, and the answers to them, are only counted (``unrecorded``: in the verdict record and on /log). At
+most :data:`RECORD_SOURCES` sources are told apart; later ones share one count. Telemetry to the GCS is
+sim-time driven and recorded whole.
 MAVSDK needs wall time to connect: ``gcs.wait_s`` holds the run at sim time 0 (up to that many wall
 seconds) until a GCS HEARTBEAT arrives, and ``gcs.max_rtf`` caps a lockstep run's speed (1 = real time).
 """
@@ -41,6 +46,10 @@ from hil.scenario import ScenarioError
 POLL_PERIOD_US = 10_000  # poll the socket every 10 ms of sim time (and while waiting for the controller)
 TELEMETRY_PERIOD_US = 100_000  # 10 Hz
 PARAMS: dict[str, tuple[int, int]] = {"SYS_FAILURE_EN": (1, mavlink2.MAV_PARAM_TYPE_INT32)}
+#: frames of one source and kind recorded before the bound (then one per sim second)
+RECORD_FIRST = 100
+#: sources told apart by the recording bound; the rest share one key
+RECORD_SOURCES = 256
 
 
 #: SYS_STATUS sensor bits of what the plant emulates: gyro, accelerometer, attitude loop, motion capture
@@ -95,6 +104,12 @@ class GroundStation:
             self.link.set_key(key, signing_timestamp())
         self.peers_seen: set[tuple[int, int]] = set()
         self.commands = 0
+        self.link.frame_sources = []
+        # (source, kind) -> [frames seen, sim second of the last one recorded after the first RECORD_FIRST]
+        self._seen: dict[tuple[str, str], list[int]] = {}
+        self._sources: set[str] = set()
+        self.unrecorded: dict[str, int] = {}  # frames not recorded (and answers to them), by kind
+        self._quiet = False  # handling an unrecorded frame: its answers are not recorded either
         self._wall0: float | None = None
         self._hb_wall = 0.0  # wall time of the last HEARTBEAT sent before sim time started
         self._closed = False
@@ -151,26 +166,63 @@ class GroundStation:
         start-up and the ``wait_s`` hold, when a HEARTBEAT a wall second keeps MAVSDK connected)."""
         if self._closed:
             return
-        for f in self.link.poll(timeout_s):
-            runner.record_raw("gcs->plant", f.data, f.msg, f.error)
+        frames = self.link.poll(timeout_s)
+        sources = self.link.frame_sources or []
+        for i, f in enumerate(frames):
+            src = sources[i] if i < len(sources) else ("?", 0)
+            kind = f.msg.get_type() if f.msg is not None else "bad"
+            self._quiet = not self._record(src, kind, runner.plant.t_us)
+            if not self._quiet:
+                runner.record_raw("gcs->plant", f.data, f.msg, f.error)
             if f.msg is not None:
                 self._handle(runner, f.msg)
+            self._quiet = False
         if self._wall0 is None and self.link.remote is not None and time.monotonic() - self._hb_wall >= 1.0:
             self._hb_wall = time.monotonic()
             self._send(protocol.heartbeat(protocol.PLANT_COMPONENT))
         self.link.flush()
+
+    def _record(self, src: tuple[str, int], kind: str, t_us: int) -> bool:
+        """Whether this frame of ``kind`` from ``src`` is recorded (the bound in the module docstring);
+        counted in ``unrecorded`` when not."""
+        key = f"{src[0]}:{src[1]}"
+        if key not in self._sources:
+            if len(self._sources) >= RECORD_SOURCES:
+                key = "others"
+            else:
+                self._sources.add(key)
+        seen = self._seen.setdefault((key, kind), [0, -1])
+        seen[0] += 1
+        if seen[0] <= RECORD_FIRST:
+            return True
+        second = t_us // 1_000_000
+        if second > seen[1]:
+            seen[1] = second
+            return True
+        self.unrecorded[kind] = self.unrecorded.get(kind, 0) + 1
+        return False
 
     def end(self, runner: RunView) -> None:
         if not self._closed:
             self.serve(runner)
             self._closed = True
             self.link.close()
+            if self.unrecorded:
+                runner.log(
+                    "warning",
+                    f"ground station: {sum(self.unrecorded.values())} frames not recorded (bound: the first "
+                    f"{RECORD_FIRST} per source and kind, then 1 per sim s), by kind: {self.unrecorded}",
+                )
 
     # -- protocol --------------------------------------------------------------------------------------
     def _send(self, msg: Any) -> None:
         data = self.link.pack(msg)
         if self.link.send_bytes(data):
-            self.runner.record_raw("plant->gcs", data, msg)
+            if self._quiet:  # the answer to an unrecorded frame
+                kind = "answer " + msg.get_type()
+                self.unrecorded[kind] = self.unrecorded.get(kind, 0) + 1
+            else:
+                self.runner.record_raw("plant->gcs", data, msg)
 
     def _telemetry(self, runner: RunView) -> None:
         """What PX4 streams for MAVSDK's telemetry plugin, from truth (no noise: the sensor RNG is the
@@ -238,12 +290,16 @@ class GroundStation:
         if not all(
             isinstance(p, float | int) and math.isfinite(p) and p == int(p) and 0 <= p <= 255 for p in params
         ):
-            runner.log("warning", f"ground station: MAV_CMD_INJECT_FAILURE with bad params {params!r} denied")
+            if not self._quiet:
+                runner.log(
+                    "warning", f"ground station: MAV_CMD_INJECT_FAILURE with bad params {params!r} denied"
+                )
             return int(mavlink2.MAV_RESULT_DENIED)
         try:
             return int(self.on_inject(int(params[0]), int(params[1]), int(params[2])))
         except (ValueError, KeyError, OverflowError) as exc:
-            runner.log("warning", f"ground station: MAV_CMD_INJECT_FAILURE {params!r} failed: {exc}")
+            if not self._quiet:
+                runner.log("warning", f"ground station: MAV_CMD_INJECT_FAILURE {params!r} failed: {exc}")
             return int(mavlink2.MAV_RESULT_FAILED)
 
     def _param(self, name: str, index: int) -> None:

@@ -1121,6 +1121,8 @@ class Runner:
         out: dict[str, Any] = {"passed": v.passed, "reason": v.reason, "exit_code": v.exit_code}
         if self.trace.link_drops:  # the kernel lost link datagrams: said beside the verdict
             out["link_drops"] = self.trace.link_drops
+        if self.gcs is not None and self.gcs.unrecorded:  # the ground station's recording bound
+            out["gcs_unrecorded"] = sum(self.gcs.unrecorded.values())
         rec.write_json(topics.VERDICT, t, out)
         if self.link is not None:
             self.log("info", f"link counters: {self.link.stats.as_dict()}")

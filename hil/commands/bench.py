@@ -47,7 +47,12 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 
         paths = [Path(p) for p in args.fuzz_scenarios]
         result = bench_fuzz(
-            paths, args.datagrams, Path(args.out) / "fuzz", args.seed, duration_s=args.duration_s
+            paths,
+            args.datagrams,
+            Path(args.out) / "fuzz",
+            args.seed,
+            duration_s=args.duration_s,
+            max_rtf=args.max_rtf,
         )
         _emit(args, console, result)
         return 0 if result["ok"] else 1
@@ -122,5 +127,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="fuzz: the scenarios run under attack",
     )
     b.add_argument("--duration-s", type=float, help="fuzz: override the scenarios' duration_s (s)")
+    b.add_argument(
+        "--max-rtf",
+        type=float,
+        help="fuzz: pace the runs to this real-time factor (gcs.max_rtf) so the datagrams fit in a run",
+    )
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -87,6 +87,8 @@ class MavlinkEndpoint(MavlinkCodec):
         self._sources: dict[tuple[str, int], bool] = {}
         self.refused_new: list[str] = []  # sources refused for the first time, for the caller to log
         self.rx_budget: int | None = None  # datagrams still to read this tick (None: no cap)
+        # when a list: each poll fills it with the source of each frame it returns (same order)
+        self.frame_sources: list[tuple[str, int]] | None = None
         self._checks_left = CHECKS_PER_TICK
         self._out: list[bytes] = []
         self._out_len = 0
@@ -212,6 +214,9 @@ class MavlinkEndpoint(MavlinkCodec):
         """What has arrived from accepted sources, waiting up to ``timeout_s`` (wall clock) for the first
         datagram; reads at most :data:`READ_PER_POLL` datagrams (and what is left of the tick's budget)."""
         out: list[Received] = []
+        sources = self.frame_sources
+        if sources is not None:
+            sources.clear()
         self._read_strangers()
         if self.rx_budget is not None and self.rx_budget <= 0:
             if timeout_s > 0:
@@ -248,6 +253,8 @@ class MavlinkEndpoint(MavlinkCodec):
                 if self.pin:
                     self._pin(src)
             out.extend(frames)
+            if sources is not None:
+                sources.extend([src] * len(frames))
         if self.rx_budget is not None:
             self.rx_budget -= read
             if self.rx_budget <= 0:

@@ -167,8 +167,9 @@ JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
     VERDICT: (
         "hil.Verdict",
         _obj(
-            # link_drops: only when the kernel dropped link datagrams (hil.runner)
-            {"passed": _BOOL, "reason": _STR, "exit_code": _INT, "link_drops": _INT},
+            # only when not 0: link_drops (datagrams the kernel dropped on the link, hil.runner),
+            # gcs_unrecorded (ground-station frames past its recording bound, hil.gcs)
+            {"passed": _BOOL, "reason": _STR, "exit_code": _INT, "link_drops": _INT, "gcs_unrecorded": _INT},
             "Run verdict",
         ),
     ),
