@@ -380,6 +380,16 @@ def serve(
         log.error("%s", exc, exc_info=exc.__cause__)
         code = contract.EXIT_LAW_ERROR
     log.info("rejected sensor frames at exit: %s", rt.rej)
+    count_drops = getattr(link, "count_kernel_drops", None)
+    if callable(count_drops):
+        count_drops()
+        if link.stats.rx_refused:
+            log.info(
+                "datagrams refused at exit (not the harness): %d read, %d dropped by the kernel, by source %s",
+                link.stats.rx_refused,
+                link.stats.rx_refused_dropped,
+                link.stats.refused_by_source,
+            )
     if can_in is not None:
         log.info("CAN counters at exit: %s", can_in.stats())
         can_in.close()

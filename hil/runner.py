@@ -848,6 +848,7 @@ class Runner:
         if not isinstance(link, MavlinkEndpoint) or link.remote is None or not is_loopback(link.remote[0]):
             return
         st = link.stats
+        link.count_kernel_drops()
         st.rx_dropped = udp_drops(link.port, link.remote[1]) or 0
         st.peer_rx_dropped = udp_drops(link.remote[1], link.port) or 0
         if st.rx_dropped or st.peer_rx_dropped:

@@ -184,3 +184,37 @@ def test_udp_drops_counts_what_a_flood_drops_on_a_full_socket() -> None:
     finally:
         sender.close()
         victim.close()
+
+
+def test_a_pinned_endpoint_gets_every_peer_datagram_through_a_strangers_flood() -> None:
+    # issue 19: a flood of strangers' datagrams to the plant's or the controller's port filled the one
+    # socket there, the peer's frames were dropped and the run ended "link flooded"
+    from hil.links.peer import udp_drops
+
+    peer = MavlinkEndpoint(protocol.PLANT_SYSTEM, protocol.PLANT_COMPONENT, (LOOPBACK, 0))
+    ep = MavlinkEndpoint(1, 191, (LOOPBACK, 0), remote=(LOOPBACK, peer.port), pin=True)
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert ep.strangers is not None  # connected to the peer, strangers on a socket of their own
+        tick = MavlinkCodec(1, 1).pack(protocol.tick(20_000, 0))
+        for i in range(20_000):  # 20 MB: several times any receive buffer here
+            flood.sendto(bytes(1000), (LOOPBACK, ep.port))
+            if i % 1000 == 0:
+                peer.sock.sendto(tick, (LOOPBACK, ep.port))
+        got: list[Any] = []
+        for _ in range(200):
+            got += [f.msg for f in ep.poll(0.01) if f.msg is not None]
+            if len(got) == 20:
+                break
+        assert [m.get_type() for m in got] == ["SYSTEM_TIME"] * 20  # every one of the peer's
+        assert ep.stats.rx_bad == 0  # no stranger's datagram was parsed
+        source = f"{LOOPBACK}:{flood.getsockname()[1]}"
+        assert list(ep.stats.refused_by_source) == [source] and ep.refused_new == [source]
+        ep.count_kernel_drops()
+        assert ep.stats.rx_refused_dropped > 10_000  # the kernel's drops on the stranger socket, counted
+        assert udp_drops(ep.port, peer.port) == 0  # none on the peer's socket
+        assert (udp_drops(ep.port) or 0) >= ep.stats.rx_refused_dropped
+    finally:
+        flood.close()
+        ep.close()
+        peer.close()

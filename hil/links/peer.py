@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["process_tree", "socket_inodes", "udp_drops", "udp_port_owned_by"]
+__all__ = ["process_tree", "socket_drops", "socket_inodes", "udp_drops", "udp_port_owned_by"]
 
 
 def _udp_inodes(port: int) -> set[str]:
@@ -107,3 +107,18 @@ def udp_drops(port: int, remote_port: int | None = None) -> int | None:
                 connected += int(cols[12])
                 found = True
     return connected if found else unconnected
+
+
+def socket_drops(inode: int) -> int | None:
+    """Datagrams the kernel dropped on the UDP socket with ``inode`` (/proc/net/udp, ``udp6``); None
+    when /proc cannot tell or the socket is not there."""
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if len(cols) >= 13 and cols[9] == str(inode):
+                return int(cols[12])
+    return None

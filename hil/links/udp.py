@@ -13,13 +13,14 @@ A *pinned* endpoint (``pin=True``: the plant's link and the controller's) ``conn
 peer once the peer is known, so the kernel queues only the peer's datagrams on it and a stranger's flood
 never competes for its queue. A second socket on the same port (``SO_REUSEPORT`` on both; Linux prefers
 the connected socket for the peer's 4-tuple) takes everyone else's datagrams; a few are read per poll
-(:data:`STRANGERS_PER_POLL`) and counted per source, and what the kernel dropped of the rest is counted
-from that socket's drop counter (``SO_RXQ_OVFL``) as ``rx_refused_dropped``.
+(:data:`STRANGERS_PER_POLL`) and counted per source, and what the kernel dropped of the rest is read from
+that socket's drop counter in /proc (:meth:`MavlinkEndpoint.count_kernel_drops`: ``rx_refused_dropped``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import select
 import socket
 from collections.abc import Callable
@@ -36,7 +37,6 @@ READ_PER_POLL = 512
 CHECKS_PER_TICK = 16
 #: stranger datagrams a pinned endpoint reads per poll at most (counted per source, never parsed)
 STRANGERS_PER_POLL = 64
-_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the socket's drop counter with each datagram
 
 
 def is_loopback(host: str) -> bool:
@@ -155,7 +155,6 @@ class MavlinkEndpoint(MavlinkCodec):
         s = socket.socket(self.sock.family, socket.SOCK_DGRAM)
         try:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            s.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
             s.bind(self.sock.getsockname()[:2])
         except OSError:
             s.close()
@@ -169,17 +168,23 @@ class MavlinkEndpoint(MavlinkCodec):
         s = self.strangers
         if s is None:
             return
-        st = self.stats
         for _ in range(STRANGERS_PER_POLL):
             try:
-                data, anc, _flags, addr = s.recvmsg(1, socket.CMSG_SPACE(4))
+                _data, addr = s.recvfrom(1)  # the source is all that counts: never parsed
             except OSError:  # empty (BlockingIOError), or an ICMP error of an earlier send
                 break
-            for level, kind, val in anc:
-                if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(val) >= 4:
-                    st.rx_refused_dropped = int.from_bytes(val[:4], "little")
-            st.rx_datagrams += 1
+            self.stats.rx_datagrams += 1
             self._refuse((addr[0], addr[1]))
+
+    def count_kernel_drops(self) -> None:
+        """``rx_refused_dropped``: the strangers' datagrams the kernel dropped on the stranger socket
+        (its full receive buffer), from /proc (Linux; left as it was elsewhere)."""
+        from hil.links.peer import socket_drops
+
+        if self.strangers is not None:
+            n = socket_drops(os.fstat(self.strangers.fileno()).st_ino)
+            if n is not None:
+                self.stats.rx_refused_dropped = n
 
     def _accepted(self, addr: tuple[str, int]) -> bool:
         known = self._sources.get(addr)
