@@ -105,3 +105,60 @@ def test_a_flood_on_the_controllers_own_port_is_link_flooded_not_an_unresponsive
         flood.close()
     assert res.verdict.reason.startswith("link flooded: "), res.verdict.reason
     assert "dropped by the unit's full socket" in res.verdict.reason and "t=0.000 s" in res.verdict.reason
+
+
+def _rx_queue(port: int) -> int:
+    """Bytes waiting in the receive queues of the UDP sockets on local ``port`` (/proc/net/udp)."""
+    total = 0
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        cols = line.split()
+        if int(cols[1].rsplit(":", 1)[1], 16) == port:
+            total += int(cols[4].split(":")[1], 16)
+    return total
+
+
+def test_a_lockstep_run_whose_unit_socket_dropped_datagrams_says_so_and_a_check_can_fail_it(
+    tmp_path: Path,
+) -> None:
+    # issue 19: the kernel dropped datagrams on the unit's socket, every tick was still answered, and the
+    # run passed silently, though a lockstep run that lost frames is not the run its seed makes
+    import os
+    import signal
+    import time
+
+    from hil.record import load, topics
+    from hil.runner import Runner
+    from hil.scenario import load_scenario
+
+    checks = [{"type": "link_drops", "max": 0}]
+    sc = load_scenario(write_scenario(tmp_path / "h.yaml", duration_s=0.3, checks=checks))
+    runner = Runner(sc, tmp_path, gcs_port=None)
+
+    def burst(r: Runner) -> None:
+        # the unit stopped (SIGSTOP), then more empty datagrams (nothing to parse) from the plant's own
+        # socket (so the pinned unit takes them) than its receive buffer holds; on again, and wait until it
+        # has read what the kernel kept
+        if r.plant.t_us != 100_000 or r.link is None or r.link.remote is None or r.proc is None:
+            return
+        remote = r.link.remote
+        os.kill(r.proc.pid, signal.SIGSTOP)
+        try:
+            for _ in range(20_000):
+                r.link.sock.sendto(b"", remote)
+        finally:
+            os.kill(r.proc.pid, signal.SIGCONT)
+        limit = time.monotonic() + 30
+        while _rx_queue(remote[1]) and time.monotonic() < limit:
+            time.sleep(0.01)
+
+    runner.step_hooks.append(burst)
+    res = runner.run()
+    assert res.link_stats["peer_rx_dropped"] > 0 and res.link_stats["rx_dropped"] == 0
+    assert not res.verdict.passed
+    assert res.verdict.reason.startswith("check link_drops failed: measured "), res.verdict.reason
+    (v,) = load(res.recording, [topics.VERDICT]).topics[topics.VERDICT].json()
+    assert v["link_drops"] == res.link_stats["peer_rx_dropped"]
+    logs = runner.log_lines  # what /log holds
+    assert any("dropped" in m and "may not be the one its seed makes" in m for m in logs), logs
+    # every tick was answered: without the check the run would have passed
+    assert [c.name for c in res.verdict.checks if not c.passed] == ["link_drops"]
