@@ -5,6 +5,11 @@ A mutant is a shipped scenario's YAML tree with one to three edits: a leaf repla
 (NaN, infinities, huge or negative numbers, the wrong type, a string outside the font, a path, control
 characters, a deep list), a key deleted, or a misspelt key added. Mutants are drawn from a seeded
 ``random.Random``, so a figure can be reproduced from its seed.
+
+Loaded mutants are run as real runs (:func:`hil.runner.run` with the built-in controller) on the warm
+worker pool (:mod:`hil.workers`), each with a CPU-time bound (``RLIMIT_CPU`` of its worker): a run over
+it is interrupted (its recording finished, verdict "interrupted by SIGXCPU") and counted as a hang. The ground station gets a free port and neither waits for a GCS nor paces the
+run (``gcs.wait_s`` 0, ``gcs.max_rtf`` off: both only spend wall time and change no outcome).
 """
 
 from __future__ import annotations
@@ -128,6 +133,9 @@ class MutantStats:
     run_failed: int = 0
     run_errors: int = 0  # an exception out of the runner (a traceback in ``hil run``)
     false_passes: int = 0  # PASS with a check not evaluated, a non-finite measurement, or cut short
+    run_refused: int = 0  # runs that ended exit 2 with one line (e.g. a CAN interface that is not here)
+    run_hangs: int = 0  # runs over their CPU-time bound (interrupted by SIGXCPU)
+    run_cpu_s: list[float] = field(default_factory=list)  # CPU seconds of each run (harness + controller)
     load_wall_s: float = 0.0
     examples: list[str] = field(default_factory=list)  # first tracebacks / hangs / false passes
 
@@ -135,11 +143,29 @@ class MutantStats:
         return asdict(self)
 
 
-def _false_pass(sc: Scenario, res: Any) -> bool:
-    if not res.verdict.passed:
+def _false_pass(duration_s: float, entry: Any) -> bool:
+    """A PASS with a check not evaluated, a non-finite measurement, or a run cut short."""
+    if not entry.passed:
         return False
-    bad = [c for c in res.verdict.checks if not c.evaluated or not math.isfinite(c.measured)]
-    return bool(bad) or res.sim_time_s + 1e-6 < sc.duration_s
+    bad = [
+        c for c in entry.checks if not c.get("evaluated", False) or not _finite(c.get("measured", math.nan))
+    ]
+    return bool(bad) or entry.sim_time_s + 1e-6 < duration_s
+
+
+def _finite(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def _interleave(groups: list[list[Scenario]]) -> list[Scenario]:
+    """One of each group in turn (a sample drawn from every scenario, not only the first)."""
+    out: list[Scenario] = []
+    for i in range(max((len(g) for g in groups), default=0)):
+        out.extend(g[i] for g in groups if i < len(g))
+    return out
 
 
 def bench_mutants(
@@ -147,20 +173,26 @@ def bench_mutants(
     n: int,
     seed: int = 0,
     run: int = 0,
-    run_s: float = 1.0,
+    run_s: float | None = None,
     out: Path | None = None,
     load_timeout_s: float = 5.0,
+    jobs: int = 1,
+    run_cpu_s: float = 600.0,
 ) -> dict[str, Any]:
-    """Load ``n`` mutants of every scenario in ``paths``; run the first ``run`` that load, each cut to
-    ``run_s`` of sim time, recordings in ``out``. Figures per scenario and in total (JSON-ready)."""
+    """Load ``n`` mutants of every scenario in ``paths``; run ``run`` of those that load (-1: all, drawn
+    in turn from every scenario), each for its whole duration or cut to ``run_s`` sim seconds, on
+    ``jobs`` warm workers with ``run_cpu_s`` CPU seconds each at most; recordings in ``out``. Figures
+    per scenario and in total (JSON-ready), with the CPU time of each run."""
     per: dict[str, MutantStats] = {}
-    runnable: list[Scenario] = []
+    loaded: list[list[Scenario]] = []
     # CPU time (ITIMER_PROF), not wall time: on a loaded machine a starved process is not a hang
     old = signal.signal(signal.SIGPROF, _alarm)
     try:
         for k, p in enumerate(paths):
             base = yaml.safe_load(Path(p).read_text())
             st = per.setdefault(Path(p).stem, MutantStats())
+            group: list[Scenario] = []
+            loaded.append(group)
             t0 = time.monotonic()
             for data in mutants(base, n, seed * 1000 + k):
                 st.mutants += 1
@@ -183,56 +215,83 @@ def bench_mutants(
                 finally:
                     signal.setitimer(signal.ITIMER_PROF, 0)
                 st.loaded += 1
-                if len(runnable) < run:
-                    runnable.append(sc)
+                if run:
+                    group.append(sc)
             st.load_wall_s = time.monotonic() - t0
     finally:
         signal.signal(signal.SIGPROF, old)
     total = MutantStats()
+    runnable = _interleave(loaded)
+    if run >= 0:
+        runnable = runnable[:run]
     if runnable:
-        _run_mutants(runnable, run_s, out or Path("runs/mutants"), total)
+        _run_mutants(runnable, run_s, out or Path("runs/mutants"), total, jobs, run_cpu_s)
+    runs = ("runs", "run_passed", "run_failed", "run_errors", "false_passes", "run_refused", "run_hangs")
     for st in per.values():
         for name, value in asdict(st).items():
             if name == "examples":
                 total.examples.extend(value[: max(0, 10 - len(total.examples))])
-            elif name not in ("runs", "run_passed", "run_failed", "run_errors", "false_passes"):
+            elif name not in (*runs, "run_cpu_s"):
                 setattr(total, name, getattr(total, name) + value)
-    return {
+    result: dict[str, Any] = {
         "n_per_scenario": n,
         "seed": seed,
         "run_s": run_s,
+        "run_cpu_bound_s": run_cpu_s,
+        "jobs": jobs,
         "total": total.as_dict(),
         "per_scenario": {k: v.as_dict() for k, v in per.items()},
     }
+    cpu = sorted(total.run_cpu_s)
+    if cpu:
+        result["run_cpu"] = {
+            "runs": len(cpu),
+            "total_s": sum(cpu),
+            "mean_s": sum(cpu) / len(cpu),
+            "median_s": cpu[len(cpu) // 2],
+            "p90_s": cpu[min(len(cpu) - 1, int(0.9 * len(cpu)))],
+            "max_s": cpu[-1],
+        }
+    return result
 
 
-def _run_mutants(scenarios: list[Scenario], run_s: float, out: Path, st: MutantStats) -> None:
-    from hil.runner import run
+def _run_mutants(
+    scenarios: list[Scenario], run_s: float | None, out: Path, st: MutantStats, jobs: int, cpu_s: float
+) -> None:
+    from hil.workers import Job, WorkerPool
 
+    todo: list[Job] = []
     for sc in scenarios:
-        short = sc.model_copy(
-            update={
-                "duration_s": min(sc.duration_s, run_s),
-                "gcs": sc.gcs.model_copy(update={"port": 0, "wait_s": 0.0}),
-            }
-        )
-        st.runs += 1
-        try:
-            res = run(short, out)
-        except ScenarioError:
-            st.refused += 1  # e.g. a CAN interface that cannot open here: exit 2 with one line
-            continue
-        except Exception as exc:  # noqa: BLE001
-            st.run_errors += 1
-            _example(st, f"run {sc.name}: {type(exc).__name__}: {exc}")
-            continue
-        if res.verdict.passed:
-            st.run_passed += 1
-        else:
-            st.run_failed += 1
-        if _false_pass(short, res):
-            st.false_passes += 1
-            _example(st, f"false PASS {sc.name}: {res.verdict.reason}")
+        update: dict[str, Any] = {
+            "gcs": sc.gcs.model_copy(update={"port": 0, "wait_s": 0.0, "max_rtf": None})
+        }
+        if run_s is not None:
+            update["duration_s"] = min(sc.duration_s, run_s)
+        todo.append(Job(sc.model_copy(update=update), out, cpu_limit_s=cpu_s))
+    with WorkerPool(jobs) as pool:
+        for i, entry in pool.imap_unordered(todo):
+            sc = todo[i].scenario
+            st.runs += 1
+            st.run_cpu_s.append(round(entry.cpu_s, 3))
+            if entry.exit_code == 2:
+                st.run_refused += 1
+                if "\n" in entry.reason:
+                    st.multi_line_errors += 1
+            elif (
+                entry.reason.startswith("interrupted by SIGXCPU") or "RunInterrupted: SIGXCPU" in entry.reason
+            ):
+                st.run_hangs += 1
+                _example(st, f"run over {cpu_s:g} s CPU: {sc.name}")
+            elif entry.reason.startswith(("run error:", "worker died")):
+                st.run_errors += 1
+                _example(st, f"run {sc.name}: {entry.reason}")
+            elif entry.passed:
+                st.run_passed += 1
+            else:
+                st.run_failed += 1
+            if _false_pass(sc.duration_s, entry):
+                st.false_passes += 1
+                _example(st, f"false PASS {sc.name}: {entry.reason}")
 
 
 def _example(st: MutantStats, text: str) -> None:

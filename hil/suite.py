@@ -31,6 +31,7 @@ class SuiteEntry:
     realtime_factor: float = 0.0
     recording: str = ""
     checks: list[dict[str, Any]] = field(default_factory=list)
+    cpu_s: float = 0.0  # CPU seconds of the run in its worker (harness and controller), when on a pool
 
     @classmethod
     def from_result(cls, path: Path, res: RunResult) -> SuiteEntry:

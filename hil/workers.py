@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import multiprocessing
 import multiprocessing.connection as mpc
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -68,6 +70,9 @@ class Job:
     profile: str | None = None
     gcs_port: int | None = None
     gcs_wait_s: float | None = None
+    #: CPU seconds the run may take in the worker (RLIMIT_CPU; None: no bound): beyond it the kernel's
+    #: SIGXCPU interrupts the run, which finishes its recording ("interrupted by SIGXCPU at t=...")
+    cpu_limit_s: float | None = None
 
     @property
     def label(self) -> str:
@@ -207,12 +212,40 @@ def execute(job: Job, zygote: ControllerZygote | None = None) -> SuiteEntry:
     return SuiteEntry.from_result(Path(job.label), res)
 
 
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its reaped children (the controllers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _limit_cpu(extra_s: float | None) -> None:
+    """RLIMIT_CPU of this process: ``extra_s`` CPU seconds more than it has used (None: the hard limit)."""
+    _soft, hard = resource.getrlimit(resource.RLIMIT_CPU)
+    new = hard
+    if extra_s is not None:
+        me = resource.getrusage(resource.RUSAGE_SELF)
+        new = math.ceil(me.ru_utime + me.ru_stime + extra_s)
+        if hard != resource.RLIM_INFINITY:
+            new = min(new, hard)
+    resource.setrlimit(resource.RLIMIT_CPU, (new, hard))
+
+
+def _over_cpu(_signum: int, _frame: FrameType | None) -> None:
+    """SIGXCPU: the run went over its CPU bound; lift the bound (the recording is still to be finished)
+    and interrupt the run as a signal would."""
+    from hil.runner import RunInterrupted
+
+    _limit_cpu(None)
+    raise RunInterrupted("SIGXCPU")
+
+
 def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
     """A worker's loop: receive (id, Job), send (id, SuiteEntry); exit when the parent hangs up."""
     # Ctrl-C in a terminal reaches every process of the group. Between runs the parent decides; during a
     # run the runner installs its own handler, which finishes the recording and returns "interrupted".
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGXCPU, _over_cpu)
     zygote = ControllerZygote() if use_zygote and _become_subreaper() else None
     try:
         while True:
@@ -220,11 +253,16 @@ def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
                 job_id, job = conn.recv()
             except (EOFError, OSError, KeyboardInterrupt):
                 return
+            cpu0 = _cpu_s()
+            _limit_cpu(job.cpu_limit_s)
             try:
                 out = execute(job, zygote)
             except Exception as exc:  # a harness bug must not take the pool down; the run reports it
                 last = traceback.format_exception_only(exc)[-1].strip()
                 out = SuiteEntry(job.label, job.scenario.name, 1, False, f"run error: {last}")
+            finally:
+                _limit_cpu(None)
+            out.cpu_s = _cpu_s() - cpu0
             try:
                 conn.send((job_id, out))
             except (BrokenPipeError, OSError):

@@ -70,7 +70,31 @@ def test_mutant_loads_or_is_one_line(m: tuple[str, dict[str, Any]]) -> None:
 def test_bench_mutants_counts_what_escapes(tmp_path: Path) -> None:
     from hil.mutants import bench_mutants
 
-    res = bench_mutants([SCENARIOS / "hover.yaml", SCENARIOS / "write_asl.yaml"], 40, seed=1)
+    # two of the mutants that load are run for real on the warm worker pool, one from each scenario
+    paths = [SCENARIOS / "hover.yaml", SCENARIOS / "write_asl.yaml"]
+    res = bench_mutants(paths, 40, seed=1, run=2, run_s=0.3, out=tmp_path, run_cpu_s=120)
     t = res["total"]
     assert t["mutants"] == 80 and t["refused"] + t["loaded"] == 80 and t["refused"] > 0
     assert (t["tracebacks"], t["hangs"], t["multi_line_errors"]) == (0, 0, 0), t["examples"]
+    assert t["runs"] == 2 and (t["run_errors"], t["run_hangs"], t["false_passes"]) == (0, 0, 0), t
+    assert t["run_passed"] + t["run_failed"] + t["run_refused"] == 2
+    assert len(t["run_cpu_s"]) == 2 and all(c > 0 for c in t["run_cpu_s"])
+    assert res["run_cpu"]["runs"] == 2 and res["run_cpu"]["max_s"] < 120
+
+
+def test_a_run_over_its_cpu_bound_is_ended_and_reported_and_the_pool_carries_on(tmp_path: Path) -> None:
+    # hil bench mutants runs every loaded mutant for real: one that spins must not stall the bench
+    from hil.scenario import load_scenario
+    from hil.workers import Job, WorkerPool
+    from tests.conftest import write_scenario
+
+    short = load_scenario(write_scenario(tmp_path / "short.yaml", duration_s=0.2, gcs={"port": 0}))
+    long = load_scenario(write_scenario(tmp_path / "long.yaml", duration_s=600, gcs={"port": 0}))
+    jobs = [Job(long, tmp_path, cpu_limit_s=1), Job(short, tmp_path, cpu_limit_s=60)]
+    with WorkerPool(1) as pool:
+        got = dict(pool.imap_unordered(jobs))
+        assert pool.replaced == 0  # the same worker ran the next job
+    assert got[0].reason.startswith("interrupted by SIGXCPU at t="), got[0].reason
+    assert got[0].exit_code == 1 and 0 < got[0].sim_time_s < 600
+    assert Path(got[0].recording).exists()  # finished, with its verdict
+    assert got[1].passed and 0 < got[1].cpu_s < 60, got[1]

@@ -37,9 +37,25 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
         from hil.mutants import bench_mutants
 
         paths = sorted(Path(args.scenarios).glob("*.yaml"))
-        result = bench_mutants(paths, args.n, args.seed, args.run, args.run_s, Path(args.out) / "mutants")
+        result = bench_mutants(
+            paths,
+            args.n,
+            args.seed,
+            args.run,
+            args.run_s,
+            Path(args.out) / "mutants",
+            jobs=args.jobs,
+            run_cpu_s=args.run_cpu_s,
+        )
         t = result["total"]
-        bad = t["tracebacks"] + t["hangs"] + t["multi_line_errors"] + t["run_errors"] + t["false_passes"]
+        bad = (
+            t["tracebacks"]
+            + t["hangs"]
+            + t["multi_line_errors"]
+            + t["run_errors"]
+            + t["false_passes"]
+            + t["run_hangs"]
+        )
         _emit(args, console, result)
         return 1 if bad else 0
     elif args.what == "fuzz":
@@ -113,12 +129,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b.add_argument("--c", action="store_true", help="controller: the exported C library, times and agreement")
     b.add_argument("--float32", action="store_true", help="with --c: the library with float32 tables")
     b.add_argument("--runs", type=int, default=6, help="campaign: seeds run each way")
-    b.add_argument("--jobs", type=int, default=1, help="campaign: runs at once, each way")
+    b.add_argument(
+        "--jobs", type=int, default=1, help="campaign: runs at once, each way; mutants: worker processes"
+    )
     b.add_argument("--repeat", type=int, default=5, help="run: repeats for the median real-time factor")
     b.add_argument("--scenarios", default="scenarios", help="mutants: the directory of scenarios to mutate")
     b.add_argument("--n", type=int, default=5000, help="mutants: mutants per scenario (loaded)")
-    b.add_argument("--run", type=int, default=20, help="mutants: how many that load are also run")
-    b.add_argument("--run-s", type=float, default=1.0, help="mutants: sim seconds of each run")
+    b.add_argument(
+        "--run", type=int, default=20, help="mutants: how many that load are also run (-1: all of them)"
+    )
+    b.add_argument(
+        "--run-s", type=float, help="mutants: cut each run to this many sim seconds (default: its duration_s)"
+    )
+    b.add_argument(
+        "--run-cpu-s", type=float, default=600.0, help="mutants: CPU seconds a run may take (more: a hang)"
+    )
     b.add_argument("--datagrams", type=int, default=10_000, help="fuzz: datagrams to each of the three ports")
     b.add_argument(
         "--fuzz-scenarios",
