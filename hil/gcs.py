@@ -16,9 +16,9 @@ and while lockstep waits for the controller:
 
 What crosses this socket is recorded on /bus/mavlink/raw as ``gcs->plant`` / ``plant->gcs``, bounded:
 the port is open to anyone, so of each source's frames of one kind (message type, or "bad") the first
-:data:`RECORD_FIRST` are recorded, then one per sim second (a GCS's 1 Hz HEARTBEAT stays whole); the
-rest, and the answers to them, are only counted (``unrecorded``: in the verdict record and on /log). At
-most :data:`RECORD_SOURCES` sources are told apart; later ones share one count. Telemetry to the GCS is
+100 (``RECORD_FIRST``) are recorded, then one per sim second (a GCS's 1 Hz HEARTBEAT stays whole); the
+rest, and the answers to them, are only counted (``gcs_unrecorded`` in the verdict record, by kind on
+/log). At most 256 sources (``RECORD_SOURCES``) are told apart; later ones share one count. Telemetry to the GCS is
 sim-time driven and recorded whole.
 MAVSDK needs wall time to connect: ``gcs.wait_s`` holds the run at sim time 0 (up to that many wall
 seconds) until a GCS HEARTBEAT arrives, and ``gcs.max_rtf`` caps a lockstep run's speed (1 = real time).

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from hil.fuzz import PORTS, bench_fuzz, datagrams
+from hil.gcs import RECORD_FIRST
 from tests.conftest import write_scenario
 
 pytestmark = pytest.mark.timeout(600)
@@ -19,9 +20,9 @@ N = 3000  # datagrams to each port
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """A 2 s hover unattacked, under the spoof mix and under the hostile mix (3 runs)."""
+    """A 1 s hover unattacked, under the spoof mix and under the hostile mix (3 runs)."""
     tmp = tmp_path_factory.mktemp("fuzz")
-    path = write_scenario(tmp / "hover.yaml", duration_s=2)
+    path = write_scenario(tmp / "hover.yaml", duration_s=1)
     return bench_fuzz([path], N, tmp / "runs", seed=7, target_sets=[PORTS])
 
 
@@ -44,16 +45,20 @@ def test_every_port_attacked_the_harness_and_controller_survive_and_the_run_pass
     bench: dict[str, Any], mix: str
 ) -> None:
     run = _run(bench, mix)
-    assert run["sent"] == {"plant": N, "controller": N, "gcs": N}
+    assert run["sent"] == {"plant": N, "controller": N, "gcs": N} and run["sent_during_run"]
     assert run["prestart_heartbeats"] > 0  # sent before the controller's first HEARTBEAT
     assert run["harness_survived"] and run["controller_survived"]
     assert run["passed"], run["verdict"]
     # every datagram the plant read from the attacker was refused, none applied
     assert run["plant_refused_from_attacker"] == run["plant_refused"] > 0
-    assert run["controller_ticks"] == 100  # one answer per 50 Hz tick: none to a stranger's SYSTEM_TIME
+    assert run["controller_ticks"] == 50  # one answer per 50 Hz tick: none to a stranger's SYSTEM_TIME
     assert run["controller_rejected_frames"] > 0
-    assert run["gcs_frames"] > 0
-    assert run["recording_bytes"] < 50_000_000
+    # issue 19: the GCS port (open to anyone) recorded every stranger's frame: 2 -> 22.5 MB. Now the
+    # first RECORD_FIRST per source and kind (then 1 per sim s), the rest counted beside the verdict
+    kinds = 11  # the message types the mixes send, and "bad"
+    assert 0 < run["gcs_frames"] <= kinds * (RECORD_FIRST + 2) and run["gcs_unrecorded"] > 0
+    assert run["recording_bytes"] < 3 * _run(bench, None)["recording_bytes"]
+    assert run["link_drops"] == 0
 
 
 def test_the_spoofing_mix_leaves_the_truth_topics_byte_identical(bench: dict[str, Any]) -> None:
@@ -61,6 +66,41 @@ def test_the_spoofing_mix_leaves_the_truth_topics_byte_identical(bench: dict[str
     spoof = _run(bench, "spoof")
     assert spoof["truth_identical"] is True and spoof["truth_prefix_identical"] is True
     assert bench["ok"]
+
+
+def test_a_burst_of_strangers_datagrams_to_the_plants_and_the_controllers_ports_changes_nothing(
+    bench: dict[str, Any], tmp_path: Path
+) -> None:
+    # issue 19: a flood of spoofed datagrams to the plant's or the controller's port filled the socket
+    # there, the peer's frames were lost and the run ended "link flooded at t=0.02 s"
+    import socket
+
+    from hil.fuzz import truth_bytes
+    from hil.runner import Runner, StartInfo
+    from hil.scenario import load_scenario
+
+    spoof = datagrams("spoof", 5, 1000, 64)
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    flood.bind(("127.0.0.1", 0))
+    source = f"127.0.0.1:{flood.getsockname()[1]}"
+
+    def on_start(info: StartInfo) -> None:
+        assert info.controller_addr is not None
+        for i in range(20_000):  # 20,000 each: several times either socket's receive buffer
+            for port in (info.plant_port, info.controller_addr[1]):
+                flood.sendto(spoof[i % 64], ("127.0.0.1", port))
+
+    sc = load_scenario(write_scenario(tmp_path / "hover.yaml", duration_s=1))
+    try:
+        res = Runner(sc, tmp_path, seed=7, gcs_port=0, on_start=on_start).run()
+    finally:
+        flood.close()
+    assert res.verdict.passed, res.verdict.reason
+    st = res.link_stats
+    assert st["refused_by_source"] == {source: st["rx_refused"]} and st["rx_refused_dropped"] > 0
+    assert st["rx_dropped"] == st["peer_rx_dropped"] == 0
+    clean = _run(bench, None)["recording"]
+    assert truth_bytes(res.recording) == truth_bytes(Path(clean))
 
 
 def test_non_finite_ground_station_commands_are_denied(bench: dict[str, Any]) -> None:
