@@ -12,7 +12,9 @@ Two mixes of UDP datagrams, each built from a seed:
 The attacker is its own process (a real hostile local process, and no GIL shared with the plant): it
 sends HEARTBEATs to the plant's port from before the controller starts, and once the run has started
 (``on_start``: the controller's and the ground station's ports) it sends N datagrams to each port,
-round robin, from one socket, until done or told to stop. Loopback only.
+round robin, from one socket, until done or told to stop. Loopback only. A lockstep run under attack
+is held in wall time (never in sim time: the flight is the same) until the attacker has sent its share,
+so all N datagrams arrive while the run runs, whatever the machine's load (:meth:`Attack.pace`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import math
 import multiprocessing as mp
 import socket
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from multiprocessing.connection import Connection
@@ -51,6 +54,7 @@ PORTS = ("plant", "controller", "gcs")
 LOOPBACK = "127.0.0.1"
 POOL = 4096  # distinct datagrams per mix and seed; the attack cycles through them
 _HEARTBEAT_PERIOD_S = 0.001  # pre-start HEARTBEATs to the plant's port, until the run has started
+PACE_PERIOD_US = 10_000  # a lockstep run under attack waits for the attacker's share every 10 ms sim
 
 
 def _codec() -> MavlinkCodec:
@@ -145,8 +149,11 @@ def datagrams(mix: str, seed: int, until_ms: int, n: int = POOL) -> list[bytes]:
     return [make(rng, codec, until_ms) for _ in range(n)]
 
 
-def _attacker(conn: Connection, plant_port: int, mix: str, seed: int, until_ms: int, n: int) -> None:
-    """The attacker process: pre-start HEARTBEATs to the plant, then ``n`` datagrams to each port."""
+def _attacker(
+    conn: Connection, plant_port: int, mix: str, seed: int, until_ms: int, n: int, progress: Any
+) -> None:
+    """The attacker process: pre-start HEARTBEATs to the plant, then ``n`` datagrams to each port
+    (``progress.value``: how many so far, per port)."""
     pool = datagrams(mix, seed, until_ms)
     hb = _codec().pack(protocol.heartbeat(protocol.CONTROLLER_COMPONENT))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -175,6 +182,7 @@ def _attacker(conn: Connection, plant_port: int, mix: str, seed: int, until_ms: 
             if i >= n:
                 stop = True
                 break
+        progress.value = i
         if conn.poll(0):
             stop = conn.recv() == "stop" or stop
     sock.close()
@@ -190,8 +198,12 @@ class Attack:
     def __init__(self, plant_port: int, mix: str, seed: int, until_ms: int, n: int) -> None:
         ctx = mp.get_context("spawn")  # no fork of a process that may hold threads and sockets
         self._conn, child = ctx.Pipe()
+        self._progress = ctx.Value("q", 0, lock=False)
+        self.n = n
         self.proc = ctx.Process(
-            target=_attacker, args=(child, plant_port, mix, seed, until_ms, n), daemon=True
+            target=_attacker,
+            args=(child, plant_port, mix, seed, until_ms, n, self._progress),
+            daemon=True,
         )
         self.proc.start()
         child.close()
@@ -202,6 +214,21 @@ class Attack:
         """Send the N datagrams to each of ``ports`` (the plant's, the controller's, the GCS's)."""
         self.ports = list(ports)
         self._conn.send(self.ports)
+
+    def sent(self) -> int:
+        """Datagrams sent so far to each port."""
+        return int(self._progress.value)
+
+    def pace(self, t_us: int, end_us: int) -> None:
+        """Hold the run (wall time; a lockstep run's flight does not change) until the attacker has sent
+        its share for sim time ``t_us``: all N by 90 % of the run, so they are all sent while it runs,
+        whatever the load. At most 60 s of waiting per call."""
+        if not self.ports:
+            return
+        want = min(self.n, self.n * t_us / (0.9 * end_us))
+        limit = time.monotonic() + 60
+        while self.sent() < want and self.proc.is_alive() and time.monotonic() < limit:
+            time.sleep(0.002)
 
     def stop(self) -> dict[str, Any]:
         """Stop sending; what was sent: datagrams per port and pre-start HEARTBEATs."""
@@ -313,6 +340,15 @@ def fuzz_run(
         gcs_port=0,
         link=f"udp:{LOOPBACK}:{port}",
     )
+    if attack is not None and sc.clock.mode == "lockstep":  # a real-time run is not held
+        end_us = int(sc.duration_s * 1e6)
+
+        def pace(r: Runner) -> None:
+            t = r.plant.t_us
+            if t % PACE_PERIOD_US == 0:
+                attack.pace(t, end_us)
+
+        runner.step_hooks.append(pace)
     harness_ok = True
     res = None
     try:
