@@ -1070,7 +1070,10 @@ class Runner:
         drops = None
         if isinstance(link, MavlinkEndpoint) and link.remote is not None and is_loopback(link.remote[0]):
             drops = udp_drops(link.remote[1], link.port)
-        if extra < FLOOD_DATAGRAMS and not spent and not drops:
+        # A pinned link (hil.links.udp) queues only the unit's datagrams: strangers cannot drown its
+        # answer there, so the datagrams they sent are no flood of ours (a silent unit is unresponsive).
+        pinned = isinstance(link, MavlinkEndpoint) and link.strangers is not None
+        if (pinned or extra < FLOOD_DATAGRAMS) and not spent and not drops:
             return None
         return (
             f"link flooded: {st.rx_refused} datagrams refused from {len(st.refused_by_source)} sources, "

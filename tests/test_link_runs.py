@@ -276,7 +276,7 @@ def test_an_external_unit_signed_with_the_key_is_the_peer_and_unsigned_frames_ar
     assert summary(res.recording).metadata["run"]["controller_command"] == "external"
 
 
-def test_a_flood_ends_the_run_as_link_flooded_within_the_deadline_with_a_bounded_recording(
+def test_a_flood_never_holds_the_run_past_the_deadline_and_the_recording_stays_bounded(
     tmp_path: Path,
 ) -> None:
     fake = tmp_path / "silent.py"
@@ -311,9 +311,10 @@ def test_a_flood_ends_the_run_as_link_flooded_within_the_deadline_with_a_bounded
     finally:
         stop.set()
         t.join(5)
-    assert res.verdict.reason.startswith("link flooded: "), res.verdict.reason
-    assert "t=0.000 s" in res.verdict.reason
-    assert res.link_stats["rx_refused"] >= 1000
+    # the plant's socket is pinned to the unit's (hil.links.udp): the flood cannot drown its answer, so
+    # a unit that never answers is what the verdict names, at the deadline, flood or not
+    assert res.verdict.reason.startswith("controller unresponsive: no answer to the tick at t=0.000 s")
+    assert res.link_stats["rx_refused"] + res.link_stats["rx_refused_dropped"] >= 1000
     assert len(res.link_stats["refused_by_source"]) == 4
     assert res.recording.stat().st_size < 1_000_000
     assert not [
