@@ -262,6 +262,7 @@ class AttackReport:
     prestart_heartbeats: int = 0
     plant_refused: int = 0  # link_stats rx_refused of the plant link
     plant_refused_from_attacker: int = 0
+    plant_refused_dropped: int = 0  # strangers' datagrams the kernel dropped on the plant's stranger socket
     plant_over_budget: int = 0
     controller_rejected_frames: int = 0  # the last /ctrl/internal rejected_frames
     controller_ticks: int = 0  # /ctrl/internal frames recorded (one per answered tick)
@@ -369,6 +370,7 @@ def fuzz_run(
     st: dict[str, Any] = dict(res.link_stats)
     rep.plant_refused = int(st.get("rx_refused", 0))
     rep.plant_over_budget = int(st.get("rx_over_budget", 0))
+    rep.plant_refused_dropped = int(st.get("rx_refused_dropped", 0))
     if attack is not None:
         rep.plant_refused_from_attacker = int(st.get("refused_by_source", {}).get(attack.source, 0))
     run = load(
