@@ -73,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     rest = sys.argv[1:] if argv is None else argv
     try:
         args = build_parser(rest).parse_args(rest)  # --help exits here, before rich is imported
+        prepare = getattr(args, "prepare", None)
+        if prepare is not None:  # the command's input checks (a bad file: one line, before rich)
+            prepare(args)
         from rich.console import Console
     except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")

@@ -9,14 +9,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rich.console import Console
-from rich.table import Table
-
 from hil.errors import InputError
-from hil.px4.autopilot import check_profile
+from hil.px4.profile import check_profile
 from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
+    from rich.console import Console
+
     from hil.runner import RunResult, StartInfo
     from hil.suite import SuiteEntry
 
@@ -36,6 +35,8 @@ def _seconds(t: float) -> str:
 
 
 def _print_result(console: Console, res: RunResult) -> None:
+    from rich.table import Table
+
     from hil.runner import check_table
 
     table = Table(title=f"{res.scenario} (seed {res.seed})", show_lines=False)
@@ -143,6 +144,22 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
             raise InputError(f"--{exc}" if args.controller else f"{path}: {exc}") from None
 
 
+def validate(args: argparse.Namespace) -> None:
+    """Load and check every scenario file and flag (InputError: exit 2, one line) before the CLI builds its
+    console or anything heavy is imported; the scenarios go to :func:`cmd_run` as ``args.loaded``."""
+    paths: list[Path] = []
+    for p in args.scenarios:
+        path = Path(p)
+        paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
+    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    for path, sc in scenarios:
+        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
+        if why is not None:
+            raise InputError(f"{path}: {why}")
+    _check_flags(args, scenarios)
+    args.loaded = scenarios
+
+
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
     """Validate every scenario file first, then run them; the exit code is the worst verdict's.
 
@@ -161,16 +178,9 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) -> int:
-    paths: list[Path] = []
-    for p in args.scenarios:
-        path = Path(p)
-        paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
-    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
-    for path, sc in scenarios:
-        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
-        if why is not None:
-            raise InputError(f"{path}: {why}")
-    _check_flags(args, scenarios)
+    if getattr(args, "loaded", None) is None:
+        validate(args)
+    scenarios: list[tuple[Path, Scenario]] = args.loaded
     from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
 
     wall0 = time.monotonic()
@@ -211,6 +221,8 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
                 break  # Ctrl-C stops the whole command, not only the run it came in
     wall = time.monotonic() - wall0
     if len(entries) > 1:
+        from rich.table import Table
+
         t = Table(title="summary")
         for col in ("scenario", "verdict", "reason", "sim s", "wall s", "RTF"):
             t.add_column(col)
@@ -278,4 +290,4 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     r.add_argument("--junit", help="write a JUnit XML report here")
     r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")
-    r.set_defaults(func=cmd_run)
+    r.set_defaults(func=cmd_run, prepare=validate)

@@ -31,11 +31,10 @@ from hil.px4 import modes, telemetry
 from hil.px4.estimator import Estimator
 from hil.px4.params import Params
 from hil.px4.position_control import PositionController, Target
+from hil.px4.profile import PROFILE_NAME, PROFILES, check_profile
 
 __all__ = ["PROFILES", "PROFILE_NAME", "Px4Autopilot", "check_profile", "OFFBOARD_WARMUP_S"]
 
-PROFILE_NAME = "px4-offboard"
-PROFILES = ("native", PROFILE_NAME)
 OFFBOARD_WARMUP_S = 1.0  # PX4 user guide: the setpoint stream must run > 2 Hz for over a second
 MAX_GAP_S = 0.5  # 2 Hz
 POS_CONTROL_PERIOD_US = 4000  # the emulated position controller runs at 250 Hz
@@ -49,18 +48,6 @@ _CAPS = (
     | _R.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | _R.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 )
-
-
-def check_profile(profile: str, clock_mode: str) -> str | None:
-    """Why ``profile`` cannot run with ``clock_mode`` (one line), or None when it can."""
-    if profile not in PROFILES:
-        return f"links.profile: unknown profile {profile!r} (expected one of: {', '.join(PROFILES)})"
-    if profile == PROFILE_NAME and clock_mode != "realtime":
-        return (
-            f"links.profile {PROFILE_NAME} needs --clock realtime: the offboard application runs on its own "
-            f"clock and knows nothing of lockstep ticks (clock: {clock_mode})"
-        )
-    return None
 
 
 @dataclass
