@@ -12,8 +12,11 @@ import re
 import shlex
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,11 +28,13 @@ if TYPE_CHECKING:
     from hil.scenario import Scenario
 
 __all__ = [
+    "Prestart",
     "config_for",
     "controller_command",
     "describe_exit",
     "is_runtime",
     "is_law_spec",
+    "prestart",
     "registered_names",
     "stop",
     "write_config",
@@ -172,3 +177,123 @@ def stop(proc: subprocess.Popen[Any]) -> None:
         proc.wait(timeout=grace)
     except ProcessLookupError:
         pass
+
+
+@dataclass
+class Prestart:
+    """A controller started before the harness builds its plant and recorder, so that its interpreter
+    start-up, imports and law build (seconds) overlap the harness's own (``hil run``, one run at a time).
+
+    The runner adopts it (:meth:`adopt`): the plant's link takes over ``sock``, which the controller was
+    pointed at, and the run's files are the ones named here. Until then :meth:`release` undoes it all: the
+    controller is stopped, the socket closed, the config and log files removed (a run that never started
+    leaves nothing).
+    """
+
+    proc: subprocess.Popen[bytes]
+    sock: socket.socket  # the plant's UDP socket on 127.0.0.1, bound before the spawn
+    argv: list[str]
+    url: str
+    recording: Path  # the run's MCAP file name (the config and log are named after it)
+    spawned: float  # time.monotonic() at the spawn
+    adopted: bool = False
+
+    @property
+    def config(self) -> Path:
+        """The controller config file the controller was given."""
+        return self.recording.with_suffix(".controller.json")
+
+    @property
+    def log(self) -> Path:
+        """The controller's stdout and stderr."""
+        return self.recording.with_suffix(".controller.log")
+
+    def adopt(self) -> socket.socket:
+        """The runner takes the controller, the socket and the files over; returns the socket."""
+        self.adopted = True
+        return self.sock
+
+    def release(self) -> None:
+        """Undo the start unless a run adopted it (idempotent)."""
+        if self.adopted:
+            return
+        self.adopted = True
+        stop(self.proc)
+        self.sock.close()
+        for f in (self.config, self.log):
+            f.unlink(missing_ok=True)
+
+
+def recording_path(out_dir: Path, name: str, seed: int) -> Path:
+    """The MCAP file of a run started now: ``NAME-sSEED-UTCSTAMP-PID.mcap`` in ``out_dir``."""
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+    return Path(out_dir) / f"{name}-s{seed}-{stamp}-{os.getpid()}.mcap"
+
+
+def prestart(
+    sc: Scenario,
+    out_dir: Path,
+    *,
+    seed: int | None = None,
+    controller: str | list[str] | None = None,
+    clock_mode: str | None = None,
+    scenario_path: Path | None = None,
+    link: str | None = None,
+    signing_key: str | Path | None = None,
+    peer: str | None = None,
+    profile: str | None = None,
+) -> Prestart | None:
+    """Start the run's controller now, before the harness is built; None where this run's set-up needs
+    the harness first (another link than the default loopback UDP, signing, a fixed peer, the PX4
+    profile, channels on CAN, an external unit) or when the controller model file is missing (the
+    runner then says so). Call only after the scenario and flags validated (exit 2 starts nothing).
+    """
+    from hil.plant import CONTACT_OFFSET_M  # already imported by the scenario's mission check
+    from hil.sensors import period_us
+
+    spec = controller if controller is not None else sc.controller
+    if (
+        spec == "external"
+        or link is not None
+        or sc.links.mavlink != "udp:127.0.0.1:0"
+        or signing_key is not None
+        or peer is not None
+        or (profile or sc.links.profile) != "native"
+        or sc.links.can_channels()
+    ):
+        return None
+    model: Path | None = None
+    if sc.controller_model is not None:
+        model = Path(sc.controller_model)
+        if not model.is_absolute() and scenario_path is not None:
+            model = Path(scenario_path).parent / model
+        if not model.is_file():
+            return None
+        model = model.resolve()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = recording_path(out_dir, sc.name, sc.seed if seed is None else seed)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        sock.bind(("127.0.0.1", 0))
+        url = f"udp:127.0.0.1:{sock.getsockname()[1]}"
+        cfg_path = path.with_suffix(".controller.json")
+        argv = controller_command(spec, url, cfg_path, model)
+        mode = clock_mode or sc.clock.mode
+        cfg = config_for(
+            sc,
+            control_period_s=period_us(sc.rates.control_hz) / 1e6,
+            lockstep=mode == "lockstep",
+            contact_offset_m=CONTACT_OFFSET_M,
+        )
+        write_config(cfg_path, cfg)
+        env = {**os.environ, contract.URL_ENV: url, contract.CONFIG_ENV: str(cfg_path)}
+        with open(path.with_suffix(".controller.log"), "wb") as logf:
+            proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
+    except BaseException:
+        sock.close()
+        for f in (path.with_suffix(".controller.json"), path.with_suffix(".controller.log")):
+            f.unlink(missing_ok=True)
+        raise
+    return Prestart(proc, sock, argv, url, path, time.monotonic())

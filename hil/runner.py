@@ -8,6 +8,7 @@ time at which it crossed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -197,8 +198,11 @@ class Runner:
         peer: str | None = None,
         profile: str | None = None,
         spawn: Callable[..., Any] | None = None,
+        prestart: controller_process.Prestart | None = None,
     ) -> None:
         self.sc = scenario
+        # A controller already started for this run (hil run starts it before building the harness).
+        self.prestart = prestart
         # Starts the controller: subprocess.Popen's signature and a Popen-like result (hil.workers hands
         # in its warm controller zygote here).
         self.spawn: Callable[..., Any] = spawn or subprocess.Popen
@@ -638,7 +642,7 @@ class Runner:
         """Wait for the controller's first HEARTBEAT; an error string when it never comes (how long the
         controller had, and the last lines it printed)."""
         assert self.link is not None
-        spawned = time.monotonic()
+        spawned = time.monotonic() if self.prestart is None else self.prestart.spawned
         limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
             err = self._controller_alive()
@@ -670,32 +674,42 @@ class Runner:
 
     def run(self) -> RunResult:
         """Run the scenario to its end, a run error, or a signal; always finishes the recording."""
+        pre = self.prestart
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-        path = self.out_dir / f"{self.sc.name}-s{self.seed}-{stamp}-{os.getpid()}.mcap"
+        path = (
+            pre.recording
+            if pre is not None
+            else controller_process.recording_path(self.out_dir, self.sc.name, self.seed)
+        )
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
         can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
+        if pre is not None:  # its pid first: the link accepts only the controller's socket
+            self.proc = pre.proc
         self.link, url = self._open_link()
         # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
-        argv = (
-            []
-            if self.external
-            else controller_process.controller_command(
-                self.controller_spec, url, cfg_path, self.controller_model
+        if pre is not None:
+            argv = pre.argv
+        else:
+            argv = (
+                []
+                if self.external
+                else controller_process.controller_command(
+                    self.controller_spec, url, cfg_path, self.controller_model
+                )
             )
-        )
         self._runtime = controller_process.is_runtime(argv)
         if self.key_file is not None and self._runtime:
             argv += ["--signing-key", str(self.key_file)]
-        cfg = controller_process.config_for(
-            self.sc,
-            control_period_s=self.ctrl_period_us / 1e6,
-            lockstep=self.mode == "lockstep",
-            can=can_bus,
-            contact_offset_m=CONTACT_OFFSET_M,
-        )
-        controller_process.write_config(cfg_path, cfg)
+        if pre is None:
+            cfg = controller_process.config_for(
+                self.sc,
+                control_period_s=self.ctrl_period_us / 1e6,
+                lockstep=self.mode == "lockstep",
+                can=can_bus,
+                contact_offset_m=CONTACT_OFFSET_M,
+            )
+            controller_process.write_config(cfg_path, cfg)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -709,10 +723,13 @@ class Runner:
 
         for s in old:
             signal.signal(s, _interrupt)
+        if pre is not None:
+            pre.adopt()  # from here on this run stops the controller and keeps its files
         try:
-            with open(log_path, "wb") as logf:
+            # a prestarted controller writes its log already: the file is not opened (truncated) again
+            with open(log_path, "wb") if pre is None else contextlib.nullcontext() as logf:
                 env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
-                if not self.external:
+                if not self.external and pre is None:
                     self.proc = self.spawn(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
                 pid = self.proc.pid if self.proc is not None else -1
                 rec.add_metadata(
@@ -803,7 +820,12 @@ class Runner:
         if u.scheme == "udp":
             try:
                 link = MavlinkEndpoint(
-                    sysid, comp, (u.host, u.port), remote=self.peer_addr, accept=self._accept
+                    sysid,
+                    comp,
+                    (u.host, u.port),
+                    remote=self.peer_addr,
+                    accept=self._accept,
+                    sock=None if self.prestart is None else self.prestart.sock,
                 )
             except OSError as exc:
                 raise ScenarioError(f"link {u}: cannot bind ({exc.strerror or exc})") from None

@@ -89,11 +89,12 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
     [
         ("hil.errors", 0.0, 2),  # importing the scenario model
         ("yaml", 0.0, 2),
-        ("mujoco", 0.0, 2),  # importing the runner, after every file was validated
+        ("mujoco", 0.0, 2),  # validating the mission (the plant's geometry)
+        ("hil.can_bridge", 0.0, 2),  # importing the runner, the controller already started (prestart)
         ("hil.runner", 0.5, None),  # the plant being built (2) or the controller starting (1)
         ("t=1.0/", 0.0, 1),  # in the loop
     ],
-    ids=["scenario-import", "yaml", "runner-import", "startup", "running"],
+    ids=["scenario-import", "yaml", "mission-check", "runner-import", "startup", "running"],
 )
 def test_ctrl_c_at_any_moment(tmp_path: Path, after: str, then_s: float, rc: int | None) -> None:
     sc = write_scenario(tmp_path / "hover.yaml", duration_s=30)
@@ -102,8 +103,9 @@ def test_ctrl_c_at_any_moment(tmp_path: Path, after: str, then_s: float, rc: int
     assert "interrupted" in output, output
     assert code == rc if rc is not None else code in (1, 2), output
     recordings = list((tmp_path / "out").glob("*.mcap"))
-    if code == 2:  # nothing had started: no run's verdict, no torn recording
+    if code == 2:  # nothing had started: no run's verdict, no torn recording, no controller files
         assert "FAIL" not in output and not list((tmp_path / "out").glob("*.partial")), output
+        assert not list((tmp_path / "out").glob("*.controller.*")), output
     else:  # the run had started: its verdict, and the recording is finished
         assert "FAIL: interrupted by SIGINT" in output, output
         assert recordings, output

@@ -16,6 +16,7 @@ from hil.scenario import Scenario, load_scenario
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from rich.console import Console
 
+    from hil.controller_process import Prestart
     from hil.runner import RunResult, StartInfo
     from hil.suite import SuiteEntry
 
@@ -58,6 +59,33 @@ def _print_result(console: Console, res: RunResult) -> None:
 
 
 def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenario) -> RunResult:
+
+    from hil.controller_process import prestart
+
+    # The controller first: its start-up (interpreter, imports, law) overlaps the harness's (the runner's
+    # imports, the plant, the recorder). Until the run adopts it, release() stops it and removes its files.
+    pre = prestart(
+        sc,
+        Path(args.out),
+        seed=args.seed,
+        controller=args.controller,
+        clock_mode=args.clock,
+        scenario_path=path,
+        link=args.link,
+        signing_key=args.signing_key,
+        peer=args.peer,
+        profile=args.profile,
+    )
+    try:
+        return _run_adopting(args, console, path, sc, pre)
+    finally:
+        if pre is not None:
+            pre.release()
+
+
+def _run_adopting(
+    args: argparse.Namespace, console: Console, path: Path, sc: Scenario, pre: Prestart | None
+) -> RunResult:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from hil.runner import run
@@ -99,6 +127,7 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             link=args.link,
             signing_key=args.signing_key,
             peer=args.peer,
+            prestart=pre,
         )
 
 
@@ -181,12 +210,11 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
     if getattr(args, "loaded", None) is None:
         validate(args)
     scenarios: list[tuple[Path, Scenario]] = args.loaded
-    from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
-
     wall0 = time.monotonic()
     entries: list[SuiteEntry] = []
     if args.jobs > 1 and len(scenarios) > 1:
         from hil.progress import RunProgress
+        from hil.suite import SuiteEntry, run_parallel
 
         with RunProgress(console, len(scenarios), "suite", quiet=args.quiet) as prog:
 
@@ -213,9 +241,11 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
             )
     else:
         for path, sc in scenarios:
-            res = _run_one(args, console, path, sc)
+            res = _run_one(args, console, path, sc)  # imports the runner once the controller is started
             started.append(True)
             _print_result(console, res)
+            from hil.suite import SuiteEntry
+
             entries.append(SuiteEntry.from_result(path, res))
             if res.verdict.reason.startswith("interrupted"):
                 break  # Ctrl-C stops the whole command, not only the run it came in
@@ -241,6 +271,8 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
             f"suite: {len(entries)} scenarios, {sum(e.passed for e in entries)} passed, sim {sim:.1f} s, "
             f"wall {wall:.1f} s, real-time factor {_rtf(sim, wall)} (--jobs {args.jobs})"
         )
+    from hil.suite import write_junit, write_results
+
     if args.junit:
         write_junit(entries, Path(args.junit))
     if args.result_json:

@@ -56,12 +56,17 @@ class MavlinkEndpoint(MavlinkCodec):
         bind: tuple[str, int] = (LOOPBACK, 0),
         remote: tuple[str, int] | None = None,
         accept: Callable[[tuple[str, int]], bool] | None = None,
+        sock: socket.socket | None = None,
     ) -> None:
         super().__init__(system, component)
-        family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
-        self.sock = socket.socket(family, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-        self.sock.bind(bind)
+        if (
+            sock is None
+        ):  # else: a socket bound already (a controller was pointed at it before the link existed)
+            family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            sock.bind(bind)
+        self.sock = sock
         self.sock.setblocking(False)
         self.remote = remote
         # True: answer whoever sent the last valid datagram (a ground station that reconnects); False: the
