@@ -34,12 +34,11 @@ from typing import TYPE_CHECKING
 
 import daqp
 import numpy as np
-from scipy.linalg import block_diag
 
 from controllers.base import Reference
 from controllers.hybrid.automaton import Edge, Mode
 from controllers.hybrid.pwa import PWASystem, pwa_system
-from controllers.hybrid.terminal_set import TerminalSet, lqr_terminal_set
+from controllers.hybrid.terminal_set import TerminalSet, block_diag, lqr_terminal_set
 from controllers.model import VehicleModel
 
 if TYPE_CHECKING:

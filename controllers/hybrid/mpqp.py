@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import daqp
 import numpy as np
-from scipy.optimize import linprog
 
 _BIG = 1e30
 
@@ -107,6 +106,8 @@ def _lp_daqp(c: np.ndarray, G: np.ndarray, w: np.ndarray, n_eq_last: int = 0) ->
             return True, xa
     ub = G[: G.shape[0] - n_eq_last] if n_eq_last else G
     wb = w[: G.shape[0] - n_eq_last] if n_eq_last else w
+    from scipy.optimize import linprog  # ~0.5 s of import (with scipy.linalg): only when DAQP failed
+
     res = linprog(
         c,
         A_ub=ub,

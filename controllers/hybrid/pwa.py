@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
+from controllers.cache import cached_arrays, digest
 from controllers.hybrid.automaton import Edge, FlowMap, Mode, flow_map, reset_matrix
 from controllers.model import VehicleModel
 
@@ -83,13 +83,20 @@ class PWASystem:
 
 
 def zoh(fm: FlowMap, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation of xdot = A x + B u + f via expm of the augmented matrix."""
+    """Exact zero-order-hold discretisation of xdot = A x + B u + f via expm of the augmented matrix
+    (kept in the cache by its input, controllers.cache: a controller start then needs no scipy)."""
     n = fm.A.shape[0]
     M = np.zeros((n + 2, n + 2))
     M[:n, :n] = fm.A_closed
     M[:n, n] = fm.B[:, 0]
     M[:n, n + 1] = fm.f
-    E = scipy.linalg.expm(M * Ts)
+
+    def compute() -> dict[str, np.ndarray]:
+        import scipy.linalg
+
+        return {"E": scipy.linalg.expm(M * Ts)}
+
+    E = cached_arrays("zoh", digest([M * Ts], __file__), compute)["E"]
     return E[:n, :n], E[:n, n : n + 1], E[:n, n + 1]
 
 

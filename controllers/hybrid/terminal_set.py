@@ -16,14 +16,35 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from controllers.cache import cached_arrays, digest
 
 
+def block_diag(*blocks: np.ndarray) -> np.ndarray:
+    """The block-diagonal matrix of 2-D ``blocks`` (scipy.linalg.block_diag's result, without importing
+    scipy.linalg: ~0.3 s of a controller's start-up)."""
+    mats = [np.atleast_2d(np.asarray(b)) for b in blocks]
+    out = np.zeros(
+        (sum(m.shape[0] for m in mats), sum(m.shape[1] for m in mats)), dtype=np.result_type(*mats)
+    )
+    r = c = 0
+    for m in mats:
+        out[r : r + m.shape[0], c : c + m.shape[1]] = m
+        r, c = r + m.shape[0], c + m.shape[1]
+    return out
+
+
 def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete LQR: returns (K, P) with u = -K x and P the solution of the DARE (solve_discrete_are)."""
-    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    """Discrete LQR: returns (K, P) with u = -K x and P the solution of the DARE (solve_discrete_are).
+
+    P is stored in the cache (controllers.cache) by its inputs: a controller start then needs no scipy."""
+
+    def compute() -> dict[str, np.ndarray]:
+        import scipy.linalg
+
+        return {"P": scipy.linalg.solve_discrete_are(A, B, Q, R)}
+
+    P = cached_arrays("dare", digest([A, B, Q, R], __file__), compute)["P"]
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return K, 0.5 * (P + P.T)
 
@@ -170,7 +191,7 @@ def lqr_terminal_set(
     C = np.vstack(rows)
     d = np.concatenate([np.asarray(r, dtype=float) for r in rhs])
     Acl = A - B @ K
-    Phi = scipy.linalg.block_diag(Acl, np.eye(npar)) if npar else Acl
+    Phi = block_diag(Acl, np.eye(npar)) if npar else Acl
 
     def compute() -> dict[str, np.ndarray]:
         poly = max_positively_invariant(Phi, C, d)
