@@ -22,7 +22,6 @@ import multiprocessing as mp
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import HalfspaceIntersection, QhullError
 
 from controllers.hybrid.mpqp import _lp_daqp, chebyshev
 
@@ -90,6 +89,8 @@ def _box(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def region_vertices(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, bool]:
     """Vertices of {z : H z <= K} (rows of unit norm), or the corners of its bounding box when Qhull
     cannot compute them; second value True for the fallback."""
+    from scipy.spatial import HalfspaceIntersection, QhullError  # ~0.5 s of import: only to build trees
+
     d = H.shape[1]
     centre, radius = chebyshev(H, K, 1e3)
     if radius > 1e-9:
