@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 from hil.links.mavlink import LinkStats, MavlinkCodec, Received
 
-__all__ = ["LOOPBACK", "LinkStats", "MavlinkEndpoint", "Received", "is_loopback"]
+__all__ = ["LOOPBACK", "LinkStats", "MavlinkEndpoint", "Received", "bound_socket", "is_loopback"]
 
 LOOPBACK = "127.0.0.1"
 _MAX_DATAGRAM = 8192
@@ -37,6 +37,22 @@ READ_PER_POLL = 512
 CHECKS_PER_TICK = 16
 #: stranger datagrams a pinned endpoint reads per poll at most (counted per source, never parsed)
 STRANGERS_PER_POLL = 64
+
+
+def bound_socket(bind: tuple[str, int], pin: bool = False) -> socket.socket:
+    """A UDP socket bound to ``bind`` with a 2 MB receive buffer; ``pin``: with ``SO_REUSEPORT`` (set
+    before the bind), so that a :class:`MavlinkEndpoint` on it can be pinned to its peer later."""
+    family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        if pin and hasattr(socket, "SO_REUSEPORT"):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        sock.bind(bind)
+    except BaseException:
+        sock.close()
+        raise
+    return sock
 
 
 def is_loopback(host: str) -> bool:
@@ -67,17 +83,17 @@ class MavlinkEndpoint(MavlinkCodec):
         remote: tuple[str, int] | None = None,
         accept: Callable[[tuple[str, int]], bool] | None = None,
         pin: bool = False,
+        sock: socket.socket | None = None,
     ) -> None:
         super().__init__(system, component)
-        family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
-        self.sock = socket.socket(family, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         # pinned: connect() to the peer once known (see the module docstring); strangers on a second socket
         self.pin = pin and hasattr(socket, "SO_REUSEPORT")
+        if sock is None:
+            sock = bound_socket(bind, self.pin)
+        elif self.pin:  # a socket bound already (a controller was pointed at it before the link existed)
+            self.pin = bool(sock.getsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT))
+        self.sock = sock
         self.strangers: socket.socket | None = None
-        if self.pin:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-        self.sock.bind(bind)
         self.sock.setblocking(False)
         self.remote = remote
         # True: answer whoever sent the last valid datagram (a ground station that reconnects); False: the
