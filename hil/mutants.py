@@ -15,6 +15,7 @@ run (``gcs.wait_s`` 0, ``gcs.max_rtf`` off: both only spend wall time and change
 from __future__ import annotations
 
 import copy
+import json
 import math
 import random
 import signal
@@ -182,7 +183,8 @@ def bench_mutants(
     """Load ``n`` mutants of every scenario in ``paths``; run ``run`` of those that load (-1: all, drawn
     in turn from every scenario), each for its whole duration or cut to ``run_s`` sim seconds, on
     ``jobs`` warm workers with ``run_cpu_s`` CPU seconds each at most; recordings in ``out``. Figures
-    per scenario and in total (JSON-ready), with the CPU time of each run."""
+    per scenario and in total (JSON-ready), with the CPU time of each run; each run's outcome is also
+    appended to ``out/runs.jsonl`` as it ends."""
     per: dict[str, MutantStats] = {}
     loaded: list[list[Scenario]] = []
     # CPU time (ITIMER_PROF), not wall time: on a loaded machine a starved process is not a hang
@@ -268,9 +270,13 @@ def _run_mutants(
         if run_s is not None:
             update["duration_s"] = min(sc.duration_s, run_s)
         todo.append(Job(sc.model_copy(update=update), out, cpu_limit_s=cpu_s))
-    with WorkerPool(jobs) as pool:
+    out.mkdir(parents=True, exist_ok=True)
+    with WorkerPool(jobs) as pool, open(out / "runs.jsonl", "a") as progress:
         for i, entry in pool.imap_unordered(todo):
             sc = todo[i].scenario
+            # one line per run as it ends, so a long bench can be followed (and its CPU cost planned)
+            progress.write(json.dumps({"i": i, **asdict(entry)}) + "\n")
+            progress.flush()
             st.runs += 1
             st.run_cpu_s.append(round(entry.cpu_s, 3))
             if entry.exit_code == 2:
