@@ -98,7 +98,8 @@ class Topic:
         """Largest interval between consecutive messages (s); None with fewer than 2 messages."""
         if len(self.t_us) < 2:
             return None
-        return float(np.max(np.diff(np.asarray(self.t_us, dtype=np.int64)))) / 1e6
+        gaps: np.ndarray = np.diff(np.asarray(self.t_us, dtype=np.int64))
+        return int(gaps.max()) / 1e6
 
     def json(self) -> list[dict[str, Any]]:
         """Payloads decoded as JSON (cached); raises RecordingError on a non-JSON topic."""
