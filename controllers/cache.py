@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import tempfile
 import zipfile
 from collections.abc import Callable, Iterable
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["cache_dir", "cached_arrays", "digest"]
+__all__ = ["cache_dir", "cached_arrays", "digest", "mapped_arrays"]
 
 
 def cache_dir() -> Path:
@@ -67,3 +68,46 @@ def cached_arrays(
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
     return arrays
+
+
+def mapped_arrays(
+    kind: str, key: str, compute: Callable[[], dict[str, np.ndarray]], root: Path | None = None
+) -> dict[str, np.ndarray]:
+    """Like :func:`cached_arrays`, stored uncompressed (one ``.npy`` per array) and memory-mapped on load.
+
+    For large arrays read sparsely (the explicit tables: ~170 MB): a warm start maps the files instead of
+    decompressing and copying them; pages are read when first touched. The arrays are copy-on-write
+    (writeable, changes stay in the process) and plain ``np.ndarray`` views (numba types them as arrays).
+    Names may contain ``/`` (stored as ``.``, so a name must not contain ``.``).
+    """
+    path = (root or cache_dir()) / kind / key
+    try:
+        names = (path / "names.txt").read_text().split("\n")  # written last: present means complete
+        return {n: _map(path / f"{n.replace('/', '.')}.npy") for n in names}
+    except (OSError, ValueError):  # absent, unreadable or truncated: compute it
+        pass
+    arrays = compute()
+    tmp: Path | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=path.parent, suffix=".tmp"))
+        for n, a in arrays.items():
+            np.save(tmp / f"{n.replace('/', '.')}.npy", np.asarray(a), allow_pickle=False)
+        (tmp / "names.txt").write_text("\n".join(arrays))
+        os.replace(tmp, path)  # a concurrent writer's directory, if first, stays (rename fails: ignored)
+        tmp = None
+    except OSError:  # a read-only home or a concurrent writer: the value is still right, only not reused
+        pass
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return arrays
+
+
+def _map(file: Path) -> np.ndarray:
+    """``file`` memory-mapped copy-on-write, as a plain ndarray view (0-size arrays are read)."""
+    try:
+        a = np.load(file, mmap_mode="c", allow_pickle=False)
+    except ValueError:  # an empty array cannot be mapped
+        return np.asarray(np.load(file, allow_pickle=False))
+    return a.view(np.ndarray) if isinstance(a, np.memmap) else np.asarray(a)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.cache import cached_arrays, digest
+from controllers.cache import cached_arrays, digest, mapped_arrays
 from controllers.hybrid import terminal_set
 from controllers.hybrid.terminal_set import lqr_terminal_set, max_positively_invariant
 
@@ -29,6 +29,31 @@ def test_computed_once_then_read_back(tmp_path):
     assert calls == [1]
     assert np.array_equal(a["H"], b["H"]) and np.array_equal(a["h"], b["h"])
     assert [p.name for p in (tmp_path / "k").iterdir()] == ["abc.npz"]  # no temporary file left
+
+
+def test_mapped_arrays_computed_once_then_mapped(tmp_path):
+    value = {"a/H": np.arange(6.0).reshape(2, 3), "a/i": np.arange(4), "empty": np.zeros((0, 3))}
+    calls, compute = _counting(value)
+    mapped_arrays("k", "abc", compute, root=tmp_path)  # type: ignore[arg-type]
+    got = mapped_arrays("k", "abc", compute, root=tmp_path)  # type: ignore[arg-type]
+    assert calls == [1] and sorted(got) == sorted(value)
+    for k, a in value.items():
+        assert np.array_equal(got[k], a) and got[k].dtype == a.dtype and type(got[k]) is np.ndarray
+    assert got["a/H"].flags.writeable and isinstance(got["a/H"].base, np.memmap)  # mapped, copy-on-write
+    got["a/H"][0, 0] = 99.0  # changes stay in the process
+    assert mapped_arrays("k", "abc", compute, root=tmp_path)["a/H"][0, 0] == 0.0  # type: ignore[arg-type]
+    assert [p.name for p in (tmp_path / "k").iterdir()] == ["abc"]  # no temporary directory left
+
+
+def test_mapped_arrays_incomplete_entry_is_recomputed(tmp_path):
+    calls, compute = _counting({"x": np.ones(1000)})
+    mapped_arrays("k", "key", compute, root=tmp_path)  # type: ignore[arg-type]
+    (tmp_path / "k" / "key" / "x.npy").write_bytes(b"\x93NUMPY")  # truncated
+    assert np.array_equal(mapped_arrays("k", "key", compute, root=tmp_path)["x"], np.ones(1000))  # type: ignore[arg-type]
+    assert calls == [1, 1]
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("a file where the cache directory would be")
+    assert np.array_equal(mapped_arrays("k", "key", compute, root=blocker)["x"], np.ones(1000))  # type: ignore[arg-type]
 
 
 def test_truncated_file_is_recomputed(tmp_path):

@@ -15,7 +15,7 @@ from controllers.hybrid.automaton import Mode
 from controllers.hybrid.bench_explicit import verify_explicit
 from controllers.hybrid.controller import HybridOnline
 from controllers.hybrid.explicit import BuildOptions, HybridExplicit, sample_envelope, table_traversal
-from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD
+from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD, run
 from controllers.hybrid.mpc import build_specs
 from controllers.hybrid.tables import TableError, build_tables, default_table_path, header_path, load_tables
 from controllers.model import VehicleModel
@@ -57,6 +57,25 @@ def test_algorithm1_out_of_domain_keeps_previous_input(table: Path) -> None:
     x0[0] = 5.0  # 5 m behind the wall: on the manifold, outside every region
     assert t.parameters(x0, mref) is not None
     assert t.evaluate(np.concatenate([x0, t.layout.vec(mref)]), -1, 0.123) == (0.123, 0, -1)
+
+
+def test_warm_load_maps_the_packed_kernels(
+    table: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A second load maps the tables and their packed kernels from the cache: equal to packing afresh."""
+    monkeypatch.setenv("AERIAL_HIL_CACHE", str(tmp_path))
+    load_tables(table, build_specs(MODEL))  # computes and stores
+    tables = load_tables(table, build_specs(MODEL))
+    for by_mode in tables.values():
+        for t in by_mode.values():
+            k = t.kernel()
+            assert isinstance(k.F.base, np.memmap) and isinstance(t.Hc.base, np.memmap)
+            t._kernel = None
+            fresh = t.kernel()  # lookup_kernel.pack on the mapped table arrays
+            for f in ("F", "I", "Hc", "law", "screen", "leaf_ids", "seq_index"):
+                assert np.array_equal(getattr(k, f), getattr(fresh, f)), f
+            assert k.hits.size == fresh.hits.size and (k.u_max, k.R_p) == (fresh.u_max, fresh.R_p)
+            assert run(k, t.v_c, -1, 0.3) == run(fresh, t.v_c, -1, 0.3)
 
 
 def test_controller_matches_online_at_hover(table: Path) -> None:

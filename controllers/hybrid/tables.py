@@ -43,6 +43,9 @@ from controllers.hybrid.explicit import (
     table_key_layout,
     table_specs,
 )
+from controllers.hybrid.lookup_kernel import _F_FIELDS as _K_FIELDS
+from controllers.hybrid.lookup_kernel import _I_FIELDS as _K_IFIELDS
+from controllers.hybrid.lookup_kernel import KernelTable
 from controllers.hybrid.mpc import HybridSpecs, MPCConfig, _SequenceQP, build_specs, mode_sequences
 from controllers.hybrid.parametric import raw_qp
 from controllers.hybrid.search_tree import SearchTrees
@@ -360,6 +363,14 @@ def _log_part(key: str, part: Partition, t0: float) -> None:
 
 def _read(path: Path, accept_versions: tuple[int, ...] = (FORMAT_VERSION,)) -> tuple[dict[str, Any], Any]:
     """Header and arrays of a table file, after its existence, version and checksum checks."""
+    header, data = _checked(path, accept_versions)
+    return header, _open(path, data)
+
+
+def _checked(
+    path: Path, accept_versions: tuple[int, ...] = (FORMAT_VERSION,)
+) -> tuple[dict[str, Any], bytes]:
+    """Header and bytes of a table file, after its existence, version and checksum checks."""
     hp = header_path(path)
     if not path.is_file() or not hp.is_file():
         raise TableError(
@@ -382,11 +393,16 @@ def _read(path: Path, accept_versions: tuple[int, ...] = (FORMAT_VERSION,)) -> t
         raise TableError(
             f"{path}: checksum mismatch (sha256 of the file differs from its header): corrupt table"
         )
+    return header, data
+
+
+def _open(path: Path, data: bytes) -> Any:
+    """The arrays of a checked table file's bytes."""
     try:
         raw = (
             data if data[:2] == b"PK" else zstandard.ZstdDecompressor().decompress(data)
         )  # format 1: zlib npz
-        return header, np.load(io.BytesIO(raw))
+        return np.load(io.BytesIO(raw))
     except (OSError, ValueError, zstandard.ZstdError) as exc:
         raise TableError(f"{path}: unreadable table data ({exc})") from None
 
@@ -424,7 +440,7 @@ def _tables_of(path: Path, npz: Any, specs: HybridSpecs) -> dict[str, dict[Mode,
 def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Table]]:
     """Tables of ``path`` for ``specs``; TableError (one line: file and mismatch) if unusable."""
     path = Path(path)
-    header, npz = _read(path)
+    header, data = _checked(path)
     N = specs.lon.N
     want = json.loads(json.dumps(_problem(specs.model, specs.config, N), default=float))
     got = header.get("problem", {})
@@ -438,7 +454,67 @@ def load_tables(path: str | Path, specs: HybridSpecs) -> dict[str, dict[Mode, Ta
         raise TableError(f"{path}: built for horizon N = {got.get('N')}, this controller has N = {N}")
     if header.get("fingerprint") != _cached_fingerprint(specs, N):
         raise TableError(f"{path}: problem fingerprint differs (mpc.py's QPs or references changed): rebuild")
-    return _tables_of(path, npz, specs)
+    return _mapped_tables(path, header, data, specs)
+
+
+def _mapped_tables(
+    path: Path, header: dict[str, Any], data: bytes, specs: HybridSpecs
+) -> dict[str, dict[Mode, Table]]:
+    """The tables of a checked file with their kernels packed, from an uncompressed memory-mapped copy
+    in controllers.cache (keyed by the file's sha256 and the loading and packing code): a warm start maps
+    it instead of decompressing the file and packing six kernels (~1 s of CPU)."""
+    from controllers.cache import digest, mapped_arrays
+    from controllers.hybrid import explicit, lookup_kernel, search_tree
+
+    def compute() -> dict[str, np.ndarray]:
+        npz = _open(path, data)
+        arrays = {k: npz[k] for k in npz.files}
+        for sub, by_mode in _tables_of(path, npz, specs).items():
+            for mode, tab in by_mode.items():
+                for k, a in _kernel_buffers(tab.kernel()).items():
+                    arrays[f"kernel_{sub}_{mode.name}/{k}"] = a
+        return arrays
+
+    sources = [Path(m.__file__).read_bytes() for m in (explicit, lookup_kernel, search_tree) if m.__file__]
+    key = digest([str(header.get("sha256")), *sources], __file__)
+    arrays = mapped_arrays("explicit_tables", key, compute)
+    tables = _tables_of(path, arrays, specs)
+    for sub, by_mode in tables.items():
+        for mode, tab in by_mode.items():
+            pre = f"kernel_{sub}_{mode.name}/"
+            tab._kernel = _kernel_of({k.removeprefix(pre): a for k, a in arrays.items() if k.startswith(pre)})
+    return tables
+
+
+def _kernel_buffers(k: KernelTable) -> dict[str, np.ndarray]:
+    """The arrays that :func:`_kernel_of` rebuilds ``k`` from (F, I, the scratch size, view shapes)."""
+    out = {"F": k.F, "I": k.I, "hits": np.array([k.hits.size]), "scalars": np.array([k.u_max, k.R_p])}
+    for name in _K_FIELDS + _K_IFIELDS:
+        out[f"shape_{name}"] = np.array(getattr(k, name).shape, dtype=np.int64)
+    return out
+
+
+def _kernel_of(b: dict[str, np.ndarray]) -> KernelTable:
+    """The KernelTable of :func:`_kernel_buffers`'s arrays (F and I used in place, e.g. memory-mapped);
+    each array is a view at its offset in F or I (lookup_kernel.pack's layout: offsets in I's header)."""
+    F, I = b["F"], b["I"]
+    nf = len(_K_FIELDS)
+    views: dict[str, np.ndarray] = {}
+    for names, offsets, buf in (
+        (_K_FIELDS, I[5 : 5 + nf], F),
+        (_K_IFIELDS, I[5 + nf : 5 + nf + len(_K_IFIELDS)], I),
+    ):
+        for name, o in zip(names, offsets, strict=True):
+            shape = tuple(int(n) for n in b[f"shape_{name}"])
+            views[name] = buf[int(o) : int(o) + int(np.prod(shape))].reshape(shape)
+    return KernelTable(
+        F=F,
+        I=I,
+        hits=np.zeros(int(b["hits"][0]), dtype=np.int64),
+        u_max=float(b["scalars"][0]),
+        R_p=float(b["scalars"][1]),
+        **views,
+    )
 
 
 def build_main(argv: list[str] | None = None) -> int:
