@@ -20,6 +20,12 @@ import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Where the environment says PYTHONDONTWRITEBYTECODE (this machine's does), every `hil` and controller
+# process a test starts would compile the project's sources again, and each pytest worker its rewritten
+# test modules: the tests write bytecode whatever the environment says.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 SCENARIOS = REPO / "scenarios"
 
 
@@ -91,8 +97,65 @@ def _runs_scenario(item: pytest.Item) -> bool:
     return any(_RUNS_SCENARIO.search(t) for t in texts)
 
 
+#: ``from tests._name import ...`` / ``import tests._name``: a helper module holding a per-process cache.
+_SHARED_HELPER = re.compile(r"^(?:from|import)\s+tests\.(_\w+)", re.M)
+
+
+def _helper_groups(items: list[pytest.Item]) -> dict[str, str]:
+    """Module name -> group, for modules that import ``tests/_helper`` modules: modules that share a helper,
+    directly or through another module, are one group (named after its first helper)."""
+    parent: dict[str, str] = {}
+
+    def find(x: str) -> str:
+        while parent.setdefault(x, x) != x:
+            x = parent[x]
+        return x
+
+    modules: dict[str, list[str]] = {}
+    for item in items:
+        module = getattr(item, "module", None)
+        if module is not None and module.__name__ not in modules:
+            helpers = _SHARED_HELPER.findall(_source(module))
+            modules[module.__name__] = helpers
+            for h in helpers[1:]:
+                parent[find(h)] = find(helpers[0])
+    roots: dict[str, str] = {}
+    for helpers in modules.values():
+        for h in sorted(helpers):
+            roots.setdefault(find(h), h)
+    return {name: roots[find(helpers[0])] for name, helpers in modules.items() if helpers}
+
+
+def _xdist_group(item: pytest.Item, helper_groups: dict[str, str]) -> str | None:
+    """The worker group of a test under ``--dist loadgroup`` (pytest-xdist), None to go anywhere.
+
+    A result cached per process must be computed on one worker only: the tests of the modules that share
+    a ``tests/_helper`` module (the session's recordings) form one group, and so do the tests of a module
+    with a module- or session-scoped fixture of its own.
+    """
+    module = getattr(item, "module", None)
+    if module is None:
+        return None
+    name = module.__name__
+    if name in helper_groups:
+        return helper_groups[name]
+    info = getattr(item, "_fixtureinfo", None)
+    for defs in info.name2fixturedefs.values() if info is not None else ():
+        for d in defs:
+            if d.scope in ("module", "package", "session") and getattr(d.func, "__module__", "") == name:
+                return name
+    return None
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark each test ``unit`` or ``scenario`` (see the module docstring)."""
+    """Mark each test ``unit`` or ``scenario`` (see the module docstring) and give it its worker group
+    (see :func:`_xdist_group`); modules that run scenarios go first, so that the long tests start early."""
+    helper_groups = _helper_groups(items)
     for item in items:
         if item.get_closest_marker("unit") is None and item.get_closest_marker("scenario") is None:
             item.add_marker(pytest.mark.scenario if _runs_scenario(item) else pytest.mark.unit)
+        group = _xdist_group(item, helper_groups)
+        if group is not None and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    with_runs = {it.nodeid.split("::")[0] for it in items if it.get_closest_marker("scenario")}
+    items.sort(key=lambda it: it.nodeid.split("::")[0] not in with_runs)  # stable: modules stay whole

@@ -11,6 +11,7 @@ import os
 import re
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -53,20 +54,42 @@ def _commands() -> list[str]:
     return lines
 
 
-@pytest.mark.timeout(1200)
-def test_every_readme_command_runs() -> None:
-    """The quick start, in order (later commands read what earlier ones wrote)."""
+def _is_suite(cmd: str) -> bool:
+    """The whole suite (``hil run scenarios/ ...``): it reads nothing the quick start writes, so it runs as
+    a test of its own, beside the others."""
+    return cmd.startswith("hil run scenarios/ ")
+
+
+def _run(cmd: str) -> subprocess.CompletedProcess[str]:
     env = {
         **os.environ,
         "COLUMNS": "200",
         "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
     }
-    assert _commands(), "the README has no quick-start commands"
-    for cmd in _commands():
-        r = subprocess.run(
-            ["bash", "-c", cmd], cwd=REPO, env=env, capture_output=True, text=True, timeout=600
-        )
-        assert r.returncode == 0, f"{cmd!r} exited {r.returncode}:\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
+    r = subprocess.run(["bash", "-c", cmd], cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"{cmd!r} exited {r.returncode}:\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
+    return r
+
+
+@pytest.mark.timeout(1200)
+def test_every_readme_command_runs() -> None:
+    """The quick start, in order (later commands read what earlier ones wrote), but for the suite."""
+    cmds = [c for c in _commands() if not _is_suite(c)]
+    assert cmds, "the README has no quick-start commands"
+    for cmd in cmds:
+        _run(cmd)
+
+
+@pytest.mark.timeout(1200)
+def test_readme_suite_command_passes_every_scenario() -> None:
+    (cmd,) = [c for c in _commands() if _is_suite(c)]
+    _run(cmd)
+    junit = re.search(r"--junit (\S+)", cmd)
+    assert junit, cmd
+    suite = ET.parse(REPO / junit.group(1)).getroot()
+    n = len(list((REPO / "scenarios").glob("*.yaml")))
+    cases = suite.findall(".//testcase")
+    assert len(cases) == n and not suite.findall(".//failure") and not suite.findall(".//error")
 
 
 @pytest.mark.timeout(600)
