@@ -50,6 +50,21 @@ def hil(*args: str, timeout: float = 120, **kw: object) -> subprocess.CompletedP
     )
 
 
+#: A 1 s hover as scenario data (the shortest closed loop that still has checks), for campaigns and pools.
+HOVER_1S: dict[str, object] = {
+    "name": "hover_short",
+    "duration_s": 1.0,
+    "start": {"pos": [0.5, 0.0, 1.0]},
+    "mission": {"hover": {}},
+    "controller": "baseline",
+    "checks": [
+        {"type": "final_position", "tol_m": 0.05},
+        {"type": "position_rmse", "bound_m": 0.03},
+        {"type": "max_tilt", "bound_deg": 5},
+    ],
+}
+
+
 @pytest.fixture
 def short_hover(tmp_path: Path) -> Path:
     """A 3 s hover scenario."""

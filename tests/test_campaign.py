@@ -20,22 +20,11 @@ import yaml
 from hil.campaign.model import load_campaign
 from hil.campaign.report import envelope, wilson
 from hil.campaign.samplers import points
-
-HOVER = {
-    "name": "hover_short",
-    "duration_s": 1.0,
-    "start": {"pos": [0.5, 0.0, 1.0]},
-    "mission": {"hover": {}},
-    "controller": "baseline",
-    "checks": [
-        {"type": "final_position", "tol_m": 0.05},
-        {"type": "position_rmse", "bound_m": 0.03},
-    ],
-}
+from tests.conftest import HOVER_1S
 
 
 def _files(tmp: Path, campaign: dict, scenario: dict | None = None) -> Path:
-    (tmp / "base.yaml").write_text(yaml.safe_dump(scenario or HOVER))
+    (tmp / "base.yaml").write_text(yaml.safe_dump(scenario or HOVER_1S))
     f = tmp / "c.yaml"
     f.write_text(yaml.safe_dump({"scenario": "base.yaml", **campaign}))
     return f
@@ -286,7 +275,7 @@ def test_local_and_ray_give_identical_results_per_run(tmp_path: Path) -> None:
                 "noise.mocap_pos_m": {"low": 1.0, "high": 20.0, "relative": True},
             },
         },
-        {**HOVER, "duration_s": 0.5},
+        {**HOVER_1S, "duration_s": 0.5},
     )
     results = {}
     for backend in ("local", "ray"):

@@ -15,19 +15,7 @@ import yaml
 from hil.runner import run
 from hil.scenario import parse_scenario
 from hil.workers import Job, WorkerPool
-
-HOVER = {
-    "name": "hover_short",
-    "duration_s": 1.0,
-    "start": {"pos": [0.5, 0.0, 1.0]},
-    "mission": {"hover": {}},
-    "controller": "baseline",
-    "checks": [
-        {"type": "final_position", "tol_m": 0.05},
-        {"type": "position_rmse", "bound_m": 0.03},
-        {"type": "max_tilt", "bound_deg": 5},
-    ],
-}
+from tests.conftest import HOVER_1S
 
 
 def _measured(checks: list[dict]) -> list[tuple[str, float, bool]]:
@@ -36,7 +24,7 @@ def _measured(checks: list[dict]) -> list[tuple[str, float, bool]]:
 
 @pytest.mark.timeout(600)
 def test_pool_runs_match_direct_runs_seed_for_seed(tmp_path: Path) -> None:
-    sc = parse_scenario(HOVER)
+    sc = parse_scenario(HOVER_1S)
     jobs = [Job(sc, tmp_path / "pool", seed=s) for s in (1, 2, 3)]
     with WorkerPool(2) as pool:
         got = dict(pool.imap_unordered(jobs))
@@ -52,9 +40,9 @@ def test_pool_runs_match_direct_runs_seed_for_seed(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(600)
 def test_dead_worker_is_reported_and_replaced(tmp_path: Path) -> None:
-    ok = parse_scenario(HOVER)
+    ok = parse_scenario(HOVER_1S)
     # The controller's parent is the worker running the run: killing it is a worker dying mid-run.
-    killer = parse_scenario({**HOVER, "controller": ["sh", "-c", "kill -9 $PPID; sleep 5"]})
+    killer = parse_scenario({**HOVER_1S, "controller": ["sh", "-c", "kill -9 $PPID; sleep 5"]})
     jobs = [
         Job(killer, tmp_path),
         Job(ok, tmp_path, seed=1),
@@ -104,7 +92,7 @@ def test_jobs_interrupted_ends_clean(tmp_path: Path, sig: signal.Signals) -> Non
     suite = tmp_path / "suite"
     suite.mkdir()
     for i in range(4):
-        (suite / f"h{i}.yaml").write_text(yaml.safe_dump({**HOVER, "name": f"h{i}", "duration_s": 30.0}))
+        (suite / f"h{i}.yaml").write_text(yaml.safe_dump({**HOVER_1S, "name": f"h{i}", "duration_s": 30.0}))
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil.cli", "run", str(suite), "--jobs", "2", "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE,
@@ -137,7 +125,7 @@ def test_run_dir_jobs2_same_verdicts_and_values_as_jobs1(tmp_path: Path) -> None
     suite = tmp_path / "suite"
     suite.mkdir()
     for i, seed in enumerate((4, 5, 6)):
-        (suite / f"h{i}.yaml").write_text(yaml.safe_dump({**HOVER, "name": f"h{i}", "seed": seed}))
+        (suite / f"h{i}.yaml").write_text(yaml.safe_dump({**HOVER_1S, "name": f"h{i}", "seed": seed}))
     res = {}
     for jobs in (1, 2):
         rj = tmp_path / f"r{jobs}.json"
@@ -177,7 +165,7 @@ def test_zygote_controller_gives_the_same_run_as_a_fresh_controller_process(tmp_
     # a wide start-up timeout: the fresh process builds the law before its first HEARTBEAT (19 s measured
     # under load), the zygote before the runner starts waiting
     sc = parse_scenario(
-        {**HOVER, "controller": "hybrid-online", "duration_s": 1.0, "clock": {"startup_timeout_s": 300}}
+        {**HOVER_1S, "controller": "hybrid-online", "duration_s": 1.0, "clock": {"startup_timeout_s": 300}}
     )
     with WorkerPool(1) as pool:
         [(_, warm)] = list(pool.imap_unordered([Job(sc, tmp_path / "warm", seed=3)]))
