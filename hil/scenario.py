@@ -2,25 +2,39 @@
 
 from __future__ import annotations
 
-import difflib
 import functools
 import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 
 from faults.spec import DockedWithin, EstimatorError, FaultSpec, FaultTookEffect
 from hil.clock import LatencyP99, MaxStepLateness
-from hil.errors import InputError
 from hil.excitation import ExcitationCfg
 from hil.links.can_route import LinksCfg, NoStaleContactClaim
+from hil.precheck import (
+    MAX_DEPTH,
+    MAX_ITEMS,
+    MAX_STRING,
+    MISSION_KINDS,
+    NAME_PATTERN,
+    NUMBER_LIMIT,
+    ScenarioError,
+    check_shape,
+    first_error,
+    read_yaml,
+)
 
 __all__ = [
     "DAY_S",
     "HERSHEY_FONTS",
+    "MAX_DEPTH",
+    "MAX_ITEMS",
+    "MAX_STRING",
     "MISSION_KINDS",
+    "NAME_PATTERN",
+    "NUMBER_LIMIT",
     "CheckCfg",
     "Scenario",
     "ScenarioError",
@@ -30,10 +44,7 @@ __all__ = [
 
 DAY_S = 86_400.0  # longest duration any key may give (s): a run, a wait, a trigger time
 COORD_LIMIT_M = 1_000.0  # |world coordinate| (m): the harness simulates a site, not a continent
-NUMBER_LIMIT = 1e9  # |any number| in the file, also in keys validated outside this module (faults, links)
-MAX_DEPTH = 16  # nesting of mappings and lists in the YAML document
-MAX_ITEMS = 10_000  # entries of one list or mapping
-MAX_STRING = 4_096  # characters of one string
+# NUMBER_LIMIT, MAX_DEPTH, MAX_ITEMS, MAX_STRING, NAME_PATTERN, MISSION_KINDS: hil.precheck (pydantic-free)
 MAX_PHYSICS_HZ = 100_000.0  # the physics step must stay a whole number of microseconds (>= 10 us)
 
 #: HersheyFonts().default_font_names of Hershey-Fonts 2.1 (tests/test_scenario_bounds.py keeps it current)
@@ -51,13 +62,7 @@ Command = Annotated[
 Coord = Annotated[float, Field(ge=-COORD_LIMIT_M, le=COORD_LIMIT_M)]
 Vec3 = tuple[Coord, Coord, Coord]
 Seconds = Annotated[float, Field(ge=0, le=DAY_S)]
-#: a name that becomes part of a file name: no path separators, no control characters, bounded length
-NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.+-]{0,63}$"
 Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
-
-
-class ScenarioError(InputError):
-    """Bad scenario input; the message is one line: ``file: key: what was expected``."""
 
 
 class _Model(BaseModel):
@@ -232,9 +237,6 @@ class WaypointMission(_Model):
 
     waypoints: list[Vec3] = Field(min_length=1, max_length=10_000)
     speed_m_s: float = Field(0.3, gt=0, le=1.5)
-
-
-MISSION_KINDS = ("hover", "dock", "scan", "write", "slide", "waypoints")
 
 
 class MissionCfg(_Model):
@@ -512,37 +514,10 @@ class Scenario(_Model):
     excitation: ExcitationCfg | None = None  # identification chirps on the attitude references
 
 
-def _describe(err: dict[str, Any], root: type[BaseModel]) -> str:
-    loc = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
-    key = ".".join(str(p) for p in loc) or "(top level)"
-    kind = err["type"]
-    if kind == "extra_forbidden":
-        parent = _model_at(root, loc[:-1])
-        valid = list(parent.model_fields) if parent else []
-        close = difflib.get_close_matches(str(loc[-1]), valid, n=1, cutoff=0.6) if loc else []
-        hint = f"did you mean {close[0]!r}? " if close else ""
-        return f"{key}: unknown key ({hint}expected one of: {', '.join(valid) or '?'})"
-    if kind == "missing":
-        return f"{key}: required key is missing"
-    if kind == "union_tag_invalid":
-        return f"{key}: {err['msg']}"
-    if kind == "string_pattern_mismatch":
-        what = (
-            "a name of at most 64 letters, digits and _ . + - (no path separators, spaces or control characters)"
-            if err.get("ctx", {}).get("pattern") == NAME_PATTERN
-            else "text without control characters"
-        )
-        return f"{key}: expected {what} (got {_short(err.get('input'))})"
-    if kind == "value_error":  # our own validators: the message already says what was expected
-        return f"{key}: {err['msg'].removeprefix('Value error, ')}"
-    got = err.get("input")
-    got_s = "" if isinstance(got, dict | list) else f" (got {_short(got)})"
-    return f"{key}: {err['msg']}{got_s}"
-
-
-def _short(value: Any) -> str:
-    r = repr(value)
-    return r if len(r) <= 80 else r[:77] + "..."
+def _fields_at(root: type[BaseModel], loc: list[Any]) -> list[str] | None:
+    """The keys of the model at ``loc`` (an unknown key's parent), for :func:`hil.precheck.describe`."""
+    parent = _model_at(root, loc)
+    return list(parent.model_fields) if parent else None
 
 
 def _model_at(root: type[BaseModel], loc: list[Any]) -> type[BaseModel] | None:
@@ -571,35 +546,6 @@ _CHECK_TYPES: dict[str, type[BaseModel]] = {
     c.model_fields["type"].annotation.__args__[0]: c  # type: ignore[union-attr]
     for c in CheckCfg.__origin__.__args__  # type: ignore[attr-defined]
 }
-
-
-def _check_shape(data: Any) -> str | None:
-    """The first place where the parsed YAML is deeper, longer or stranger than any scenario can be."""
-    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
-    while stack:
-        node, key, depth = stack.pop()
-        where = key or "(top level)"
-        if depth > MAX_DEPTH:
-            return f"{where}: nested deeper than {MAX_DEPTH} levels"
-        if isinstance(node, dict):
-            if len(node) > MAX_ITEMS:
-                return f"{where}: {len(node)} keys (expected at most {MAX_ITEMS})"
-            for k, v in node.items():
-                if not isinstance(k, str):
-                    return f"{where}: key {_short(k)} is not a string"
-                stack.append((v, f"{key}.{k}" if key else k, depth + 1))
-        elif isinstance(node, list):
-            if len(node) > MAX_ITEMS:
-                return f"{where}: {len(node)} entries (expected at most {MAX_ITEMS})"
-            stack.extend((v, f"{key}.{i}", depth + 1) for i, v in enumerate(node))
-        elif isinstance(node, str) and len(node) > MAX_STRING:
-            return f"{where}: a string of {len(node)} characters (expected at most {MAX_STRING})"
-        elif isinstance(node, float | int) and not isinstance(node, bool):
-            if not math.isfinite(node):
-                return f"{where}: {node} is not a finite number"
-            if abs(node) > NUMBER_LIMIT:
-                return f"{where}: {_short(node)} is out of range (expected |value| <= {NUMBER_LIMIT:g})"
-    return None
 
 
 def _check_durations(model: BaseModel, key: str = "") -> str | None:
@@ -646,16 +592,14 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     """Validate already-parsed YAML ``data``; raises ScenarioError with one line on bad input."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: top level: expected a mapping of keys, got {type(data).__name__}")
-    shape = _check_shape(data)
+    shape = check_shape(data)
     if shape:
         raise ScenarioError(f"{source}: {shape}")
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as exc:
-        # An unknown key first: a misspelt key also makes its correct spelling "missing".
-        errs = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
-        raise ScenarioError(f"{source}: {_describe(dict(errs[0]), Scenario)}{more}") from None
+        line = first_error([dict(e) for e in exc.errors()], lambda loc: _fields_at(Scenario, loc))
+        raise ScenarioError(f"{source}: {line}") from None
     err = _check_durations(sc) or _check_mission(sc)
     if err:
         raise ScenarioError(f"{source}: {err}")
@@ -664,21 +608,4 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
 
 def load_scenario(path: Path | str) -> Scenario:
     """Load and validate a scenario YAML file."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError:
-        raise ScenarioError(f"{p}: file not found (expected a scenario YAML file)") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-        raise ScenarioError(
-            f"{p}: cannot read ({exc.__class__.__name__}); expected a scenario YAML file"
-        ) from None
-    try:
-        data = yaml.safe_load(text)
-    except RecursionError:
-        raise ScenarioError(f"{p}: nested deeper than {MAX_DEPTH} levels") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark else "?"
-        raise ScenarioError(f"{p}: {where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
-    return parse_scenario(data, str(p))
+    return parse_scenario(read_yaml(path), str(Path(path)))

@@ -10,14 +10,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hil.errors import InputError
+from hil.precheck import load_checked
 from hil.px4.profile import check_profile
-from hil.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
     from rich.console import Console
 
     from hil.controller_process import Prestart
     from hil.runner import RunResult, StartInfo
+    from hil.scenario import Scenario
     from hil.suite import SuiteEntry
 
 __all__ = ["register"]
@@ -180,7 +181,12 @@ def validate(args: argparse.Namespace) -> None:
     for p in args.scenarios:
         path = Path(p)
         paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
-    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
+    scenarios: list[tuple[Path, Scenario]] = []
+    for path in paths:  # validate every file before running any, in order
+        data = load_checked(path)  # the common bad file is rejected here, before pydantic is imported
+        from hil.scenario import parse_scenario
+
+        scenarios.append((path, parse_scenario(data, str(path))))
     for path, sc in scenarios:
         why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
         if why is not None:
