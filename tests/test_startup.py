@@ -78,6 +78,29 @@ def test_bad_scenario_rejection_is_one_line_exit_2(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+_CLI_PROBE = """
+import json, sys
+from hil.cli import main
+code = main(["run", *sys.argv[1:]])
+print(json.dumps([code, sorted(m for m in sys.modules)]))
+"""
+
+
+@pytest.mark.unit
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("edit", ["misson: {hover: {}}", "mission: {hover: {}}\nnoise: {mocap_pos_m: 5}"])
+def test_hil_run_rejects_the_common_bad_file_before_pydantic(tmp_path, edit):
+    # hil.precheck answers a misspelt key or an out-of-range number with pydantic's line (tests/test_precheck.py)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"name: x\nseed: 1\nduration_s: 1\n{edit}\n")
+    out = subprocess.run(
+        [sys.executable, "-c", _CLI_PROBE, str(bad)], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    code, mods = json.loads(out.stdout)
+    assert code == 2 and out.stderr.startswith(f"error: {bad}: "), out.stderr
+    assert [m for m in mods if m == "pydantic" or m.startswith("pydantic.")] == []
+
+
 @pytest.mark.scenario
 @pytest.mark.timeout(180)
 def test_run_reports_its_start_up(tmp_path):
