@@ -67,6 +67,7 @@ def test_mutant_loads_or_is_one_line(m: tuple[str, dict[str, Any]]) -> None:
     assert isinstance(sc, Scenario)
 
 
+@pytest.mark.scenario  # runs two mutants on the worker pool
 def test_bench_mutants_counts_what_escapes(tmp_path: Path) -> None:
     from hil.mutants import bench_mutants
 
@@ -82,6 +83,7 @@ def test_bench_mutants_counts_what_escapes(tmp_path: Path) -> None:
     assert res["run_cpu"]["runs"] == 2 and res["run_cpu"]["max_s"] < 120
 
 
+@pytest.mark.scenario  # two runs on the worker pool
 def test_a_run_over_its_cpu_bound_is_ended_and_reported_and_the_pool_carries_on(tmp_path: Path) -> None:
     # hil bench mutants runs every loaded mutant for real: one that spins must not stall the bench
     from hil.scenario import load_scenario
