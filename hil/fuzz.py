@@ -12,7 +12,9 @@ Two mixes of UDP datagrams, each built from a seed:
 The attacker is its own process (a real hostile local process, and no GIL shared with the plant): it
 sends HEARTBEATs to the plant's port from before the controller starts, and once the run has started
 (``on_start``: the controller's and the ground station's ports) it sends N datagrams to each port,
-round robin, from one socket, until done or told to stop. Loopback only.
+round robin, from one socket, until done or told to stop. Loopback only. A lockstep run under attack
+is held in wall time (never in sim time: the flight is the same) until the attacker has sent its share,
+so all N datagrams arrive while the run runs, whatever the machine's load (:meth:`Attack.pace`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import math
 import multiprocessing as mp
 import socket
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from multiprocessing.connection import Connection
@@ -51,6 +54,7 @@ PORTS = ("plant", "controller", "gcs")
 LOOPBACK = "127.0.0.1"
 POOL = 4096  # distinct datagrams per mix and seed; the attack cycles through them
 _HEARTBEAT_PERIOD_S = 0.001  # pre-start HEARTBEATs to the plant's port, until the run has started
+PACE_PERIOD_US = 10_000  # a lockstep run under attack waits for the attacker's share every 10 ms sim
 
 
 def _codec() -> MavlinkCodec:
@@ -145,8 +149,11 @@ def datagrams(mix: str, seed: int, until_ms: int, n: int = POOL) -> list[bytes]:
     return [make(rng, codec, until_ms) for _ in range(n)]
 
 
-def _attacker(conn: Connection, plant_port: int, mix: str, seed: int, until_ms: int, n: int) -> None:
-    """The attacker process: pre-start HEARTBEATs to the plant, then ``n`` datagrams to each port."""
+def _attacker(
+    conn: Connection, plant_port: int, mix: str, seed: int, until_ms: int, n: int, progress: Any
+) -> None:
+    """The attacker process: pre-start HEARTBEATs to the plant, then ``n`` datagrams to each port
+    (``progress.value``: how many so far, per port)."""
     pool = datagrams(mix, seed, until_ms)
     hb = _codec().pack(protocol.heartbeat(protocol.CONTROLLER_COMPONENT))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -175,6 +182,7 @@ def _attacker(conn: Connection, plant_port: int, mix: str, seed: int, until_ms: 
             if i >= n:
                 stop = True
                 break
+        progress.value = i
         if conn.poll(0):
             stop = conn.recv() == "stop" or stop
     sock.close()
@@ -190,8 +198,12 @@ class Attack:
     def __init__(self, plant_port: int, mix: str, seed: int, until_ms: int, n: int) -> None:
         ctx = mp.get_context("spawn")  # no fork of a process that may hold threads and sockets
         self._conn, child = ctx.Pipe()
+        self._progress = ctx.Value("q", 0, lock=False)
+        self.n = n
         self.proc = ctx.Process(
-            target=_attacker, args=(child, plant_port, mix, seed, until_ms, n), daemon=True
+            target=_attacker,
+            args=(child, plant_port, mix, seed, until_ms, n, self._progress),
+            daemon=True,
         )
         self.proc.start()
         child.close()
@@ -202,6 +214,21 @@ class Attack:
         """Send the N datagrams to each of ``ports`` (the plant's, the controller's, the GCS's)."""
         self.ports = list(ports)
         self._conn.send(self.ports)
+
+    def sent(self) -> int:
+        """Datagrams sent so far to each port."""
+        return int(self._progress.value)
+
+    def pace(self, t_us: int, end_us: int) -> None:
+        """Hold the run (wall time; a lockstep run's flight does not change) until the attacker has sent
+        its share for sim time ``t_us``: all N by 90 % of the run, so they are all sent while it runs,
+        whatever the load. At most 60 s of waiting per call."""
+        if not self.ports:
+            return
+        want = min(self.n, self.n * t_us / (0.9 * end_us))
+        limit = time.monotonic() + 60
+        while self.sent() < want and self.proc.is_alive() and time.monotonic() < limit:
+            time.sleep(0.002)
 
     def stop(self) -> dict[str, Any]:
         """Stop sending; what was sent: datagrams per port and pre-start HEARTBEATs."""
@@ -235,12 +262,16 @@ class AttackReport:
     prestart_heartbeats: int = 0
     plant_refused: int = 0  # link_stats rx_refused of the plant link
     plant_refused_from_attacker: int = 0
+    plant_refused_dropped: int = 0  # strangers' datagrams the kernel dropped on the plant's stranger socket
     plant_over_budget: int = 0
     controller_rejected_frames: int = 0  # the last /ctrl/internal rejected_frames
     controller_ticks: int = 0  # /ctrl/internal frames recorded (one per answered tick)
     gcs_frames: int = 0  # gcs->plant frames recorded on /bus/mavlink/raw
     gcs_bad_frames: int = 0
-    gcs_acks: dict[str, int] = field(default_factory=dict)  # COMMAND_ACK results sent back
+    gcs_acks: dict[str, int] = field(default_factory=dict)  # COMMAND_ACK results recorded
+    gcs_unrecorded: int = 0  # GCS frames (and answers) past the recording bound (hil.gcs), counted only
+    link_drops: int = 0  # link datagrams the kernel dropped on the plant's or the unit's socket
+    sent_during_run: bool | None = None  # every target port got all N datagrams before the run ended
     harness_survived: bool = True  # the run returned a verdict and the recording has it
     controller_survived: bool = True  # no controller exit/error verdict, no traceback in its log
     truth_identical: bool | None = None  # /sim/truth/* byte-identical to the unattacked run
@@ -310,6 +341,15 @@ def fuzz_run(
         gcs_port=0,
         link=f"udp:{LOOPBACK}:{port}",
     )
+    if attack is not None and sc.clock.mode == "lockstep":  # a real-time run is not held
+        end_us = int(sc.duration_s * 1e6)
+
+        def pace(r: Runner) -> None:
+            t = r.plant.t_us
+            if t % PACE_PERIOD_US == 0:
+                attack.pace(t, end_us)
+
+        runner.step_hooks.append(pace)
     harness_ok = True
     res = None
     try:
@@ -330,6 +370,7 @@ def fuzz_run(
     st: dict[str, Any] = dict(res.link_stats)
     rep.plant_refused = int(st.get("rx_refused", 0))
     rep.plant_over_budget = int(st.get("rx_over_budget", 0))
+    rep.plant_refused_dropped = int(st.get("rx_refused_dropped", 0))
     if attack is not None:
         rep.plant_refused_from_attacker = int(st.get("refused_by_source", {}).get(attack.source, 0))
     run = load(
@@ -352,6 +393,10 @@ def fuzz_run(
         rep.gcs_acks[name] = rep.gcs_acks.get(name, 0) + 1
     verdicts = topic(topics.VERDICT)
     rep.harness_survived = harness_ok and verdicts is not None and verdicts.count == 1
+    if verdicts is not None and verdicts.count:
+        last = verdicts.json()[-1]
+        rep.gcs_unrecorded = int(last.get("gcs_unrecorded", 0))
+        rep.link_drops = int(last.get("link_drops", 0))
     log = res.recording.with_suffix(".controller.log")
     tb = log.exists() and "Traceback" in log.read_text(errors="replace")
     rep.controller_survived = not tb and not v.reason.startswith(("controller error", "controller exited"))
@@ -360,12 +405,17 @@ def fuzz_run(
     return rep
 
 
-def _short(path: Path, duration_s: float | None, tmp: Path) -> Path:
-    """``path`` as it is, or a copy with ``duration_s`` (a shorter run for tests)."""
-    if duration_s is None:
+def _short(path: Path, duration_s: float | None, tmp: Path, max_rtf: float | None = None) -> Path:
+    """``path`` as it is, or a copy with ``duration_s`` (a shorter run for tests) and ``gcs.max_rtf``
+    (a lockstep run paced to that real-time factor, so that N datagrams fit in its wall time; the flight,
+    and so the truth topics, are the same at any pace)."""
+    if duration_s is None and max_rtf is None:
         return path
     data = yaml.safe_load(path.read_text())
-    data["duration_s"] = duration_s
+    if duration_s is not None:
+        data["duration_s"] = duration_s
+    if max_rtf is not None:
+        data.setdefault("gcs", {})["max_rtf"] = max_rtf
     copy = tmp / path.name
     copy.write_text(yaml.safe_dump(data))
     return copy
@@ -380,13 +430,14 @@ def bench_fuzz(
     duration_s: float | None = None,
     on_report: Callable[[AttackReport], None] | None = None,
     target_sets: list[tuple[str, ...]] | None = None,
+    max_rtf: float | None = None,
 ) -> dict[str, Any]:
     """Each scenario unattacked, then under each mix with ``n`` datagrams to each port alone and to all
-    three at once (or ``target_sets``); the figures.
+    three at once (or ``target_sets``); the figures. ``max_rtf`` paces every run (see :func:`_short`).
 
-    ``ok``: every attacked run survived (harness and controller) and ended PASS or "link flooded"; a spoof
-    run that passed has truth topics byte-identical to the unattacked run's, and one that ended "link
-    flooded" a byte-identical prefix of them (the flight was the same up to where the flood ended it).
+    ``ok``: every attacked run survived (harness and controller), got all ``n`` datagrams per target
+    port while it ran (``sent_during_run``), and ended PASS, or for the hostile mix "link flooded"; a
+    spoof run passed with truth topics byte-identical to the unattacked run's.
     """
     runs: list[dict[str, Any]] = []
     ok = True
@@ -394,7 +445,7 @@ def bench_fuzz(
         target_sets = [(p,) for p in PORTS] + [PORTS]
     with tempfile.TemporaryDirectory() as tmp:
         for path in scenarios:
-            sc_path = _short(path, duration_s, Path(tmp))
+            sc_path = _short(path, duration_s, Path(tmp), max_rtf)
             clean = fuzz_run(sc_path, out / "clean", None, 0, seed)
             reference = truth_bytes(Path(clean.recording)) if clean.recording else {}
             if on_report is not None:
@@ -410,14 +461,13 @@ def bench_fuzz(
                             v == reference[k][: len(v)] for k, v in got.items()
                         )
                     flooded = rep.verdict.startswith("link flooded")
+                    rep.sent_during_run = all(rep.sent.get(t, 0) >= n for t in targets)
                     good = (
                         rep.harness_survived
                         and rep.controller_survived
-                        and (rep.passed or flooded)
-                        and (
-                            mix != "spoof"
-                            or bool(rep.truth_identical if rep.passed else rep.truth_prefix_identical)
-                        )
+                        and rep.sent_during_run
+                        and (rep.passed if mix == "spoof" else rep.passed or flooded)
+                        and (mix != "spoof" or bool(rep.truth_identical))
                     )
                     ok = ok and good
                     if on_report is not None:

@@ -8,6 +8,7 @@ time at which it crossed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -197,8 +198,11 @@ class Runner:
         peer: str | None = None,
         profile: str | None = None,
         spawn: Callable[..., Any] | None = None,
+        prestart: controller_process.Prestart | None = None,
     ) -> None:
         self.sc = scenario
+        # A controller already started for this run (hil run starts it before building the harness).
+        self.prestart = prestart
         # Starts the controller: subprocess.Popen's signature and a Popen-like result (hil.workers hands
         # in its warm controller zygote here).
         self.spawn: Callable[..., Any] = spawn or subprocess.Popen
@@ -638,7 +642,7 @@ class Runner:
         """Wait for the controller's first HEARTBEAT; an error string when it never comes (how long the
         controller had, and the last lines it printed)."""
         assert self.link is not None
-        spawned = time.monotonic()
+        spawned = time.monotonic() if self.prestart is None else self.prestart.spawned
         limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
             err = self._controller_alive()
@@ -670,32 +674,42 @@ class Runner:
 
     def run(self) -> RunResult:
         """Run the scenario to its end, a run error, or a signal; always finishes the recording."""
+        pre = self.prestart
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-        path = self.out_dir / f"{self.sc.name}-s{self.seed}-{stamp}-{os.getpid()}.mcap"
+        path = (
+            pre.recording
+            if pre is not None
+            else controller_process.recording_path(self.out_dir, self.sc.name, self.seed)
+        )
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
         can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
+        if pre is not None:  # its pid first: the link accepts only the controller's socket
+            self.proc = pre.proc
         self.link, url = self._open_link()
         # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
-        argv = (
-            []
-            if self.external
-            else controller_process.controller_command(
-                self.controller_spec, url, cfg_path, self.controller_model
+        if pre is not None:
+            argv = pre.argv
+        else:
+            argv = (
+                []
+                if self.external
+                else controller_process.controller_command(
+                    self.controller_spec, url, cfg_path, self.controller_model
+                )
             )
-        )
         self._runtime = controller_process.is_runtime(argv)
         if self.key_file is not None and self._runtime:
             argv += ["--signing-key", str(self.key_file)]
-        cfg = controller_process.config_for(
-            self.sc,
-            control_period_s=self.ctrl_period_us / 1e6,
-            lockstep=self.mode == "lockstep",
-            can=can_bus,
-            contact_offset_m=CONTACT_OFFSET_M,
-        )
-        controller_process.write_config(cfg_path, cfg)
+        if pre is None:
+            cfg = controller_process.config_for(
+                self.sc,
+                control_period_s=self.ctrl_period_us / 1e6,
+                lockstep=self.mode == "lockstep",
+                can=can_bus,
+                contact_offset_m=CONTACT_OFFSET_M,
+            )
+            controller_process.write_config(cfg_path, cfg)
         self.rec = rec = Recorder(path, t0_wall_ns)
         self._register(rec)
         clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
@@ -709,10 +723,13 @@ class Runner:
 
         for s in old:
             signal.signal(s, _interrupt)
+        if pre is not None:
+            pre.adopt()  # from here on this run stops the controller and keeps its files
         try:
-            with open(log_path, "wb") as logf:
+            # a prestarted controller writes its log already: the file is not opened (truncated) again
+            with open(log_path, "wb") if pre is None else contextlib.nullcontext() as logf:
                 env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
-                if not self.external:
+                if not self.external and pre is None:
                     self.proc = self.spawn(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
                 pid = self.proc.pid if self.proc is not None else -1
                 rec.add_metadata(
@@ -765,12 +782,15 @@ class Runner:
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+            self._count_drops()  # before the controller stops: its socket's counter goes with it
             self._stop_controller()
             for hook in self.end_hooks:
                 hook(self)
             self._record_histograms()
         # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
         self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
+        st = self.link.stats
+        self.trace.link_drops = st.rx_dropped + st.peer_rx_dropped
         results = evaluate(list(self.sc.checks), self.trace, self.mission.final_position())
         v = verdict(results, run_error)
         if self.external:
@@ -803,7 +823,13 @@ class Runner:
         if u.scheme == "udp":
             try:
                 link = MavlinkEndpoint(
-                    sysid, comp, (u.host, u.port), remote=self.peer_addr, accept=self._accept
+                    sysid,
+                    comp,
+                    (u.host, u.port),
+                    remote=self.peer_addr,
+                    accept=self._accept,
+                    pin=True,
+                    sock=None if self.prestart is None else self.prestart.sock,
                 )
             except OSError as exc:
                 raise ScenarioError(f"link {u}: cannot bind ({exc.strerror or exc})") from None
@@ -836,6 +862,26 @@ class Runner:
             return False
         owned = udp_port_owned_by(addr[1], self.proc.pid)
         return True if owned is None else owned  # no /proc (not Linux): the first peer, as before
+
+    def _count_drops(self) -> None:
+        """The kernel's drops of link datagrams on the plant's socket (the unit's datagrams) and on the
+        unit's socket (ours), into link_stats, with a /log warning when there were any: a lockstep run
+        that lost frames may have answered every tick and still not be the run its seed makes."""
+        link = self.link
+        if not isinstance(link, MavlinkEndpoint) or link.remote is None or not is_loopback(link.remote[0]):
+            return
+        st = link.stats
+        link.count_kernel_drops()
+        st.rx_dropped = udp_drops(link.port, link.remote[1]) or 0
+        st.peer_rx_dropped = udp_drops(link.remote[1], link.port) or 0
+        if st.rx_dropped or st.peer_rx_dropped:
+            self.log(
+                "warning",
+                f"link: the kernel dropped {st.rx_dropped} of the unit's datagrams on the plant's socket and "
+                f"{st.peer_rx_dropped} of the plant's on the unit's socket (full receive buffers)"
+                + (": this lockstep run may not be the one its seed makes" if self.lockstep else "")
+                + "; counted in link_stats rx_dropped / peer_rx_dropped",
+            )
 
     def _log_refused(self) -> None:
         link = self.link
@@ -1044,9 +1090,13 @@ class Runner:
         extra = st.rx_refused + st.rx_over_budget - self._unwanted_at_tick
         spent = isinstance(link, MavlinkEndpoint) and link.rx_budget is not None and link.rx_budget <= 0
         # a flood on the unit's own port drops the harness's tick there (its socket, not ours, is full)
-        remote = link.remote if isinstance(link, MavlinkEndpoint) else None
-        drops = udp_drops(remote[1]) if remote is not None and is_loopback(remote[0]) else None
-        if extra < FLOOD_DATAGRAMS and not spent and not drops:
+        drops = None
+        if isinstance(link, MavlinkEndpoint) and link.remote is not None and is_loopback(link.remote[0]):
+            drops = udp_drops(link.remote[1], link.port)
+        # A pinned link (hil.links.udp) queues only the unit's datagrams: strangers cannot drown its
+        # answer there, so the datagrams they sent are no flood of ours (a silent unit is unresponsive).
+        pinned = isinstance(link, MavlinkEndpoint) and link.strangers is not None
+        if (pinned or extra < FLOOD_DATAGRAMS) and not spent and not drops:
             return None
         return (
             f"link flooded: {st.rx_refused} datagrams refused from {len(st.refused_by_source)} sources, "
@@ -1095,7 +1145,12 @@ class Runner:
         t = self.plant.t_us
         for r in v.checks:
             rec.write_json(topics.ASSERTIONS, t, r.as_dict())
-        rec.write_json(topics.VERDICT, t, {"passed": v.passed, "reason": v.reason, "exit_code": v.exit_code})
+        out: dict[str, Any] = {"passed": v.passed, "reason": v.reason, "exit_code": v.exit_code}
+        if self.trace.link_drops:  # the kernel lost link datagrams: said beside the verdict
+            out["link_drops"] = self.trace.link_drops
+        if self.gcs is not None and self.gcs.unrecorded:  # the ground station's recording bound
+            out["gcs_unrecorded"] = sum(self.gcs.unrecorded.values())
+        rec.write_json(topics.VERDICT, t, out)
         if self.link is not None:
             self.log("info", f"link counters: {self.link.stats.as_dict()}")
         rec.add_metadata(

@@ -49,7 +49,8 @@ _F_FIELDS = (
     "phi",
 )
 _I_FIELDS = ("ptr", "part", "roots", "child", "leaf_ptr", "leaf_ids", "seq_index", "zptr", "zidx")
-_I_HDR = 7 + len(_F_FIELDS) + len(_I_FIELDS)
+_N_DIMS = 7  # d, t, nv, n_screen, n_partitions, partition directions, leaf directions
+_I_HDR = _N_DIMS + len(_F_FIELDS) + len(_I_FIELDS)
 _F_HDR = 5  # u_max, R_p, inside_tol, tie_tol, manifold_tol
 _EMPTY3 = np.zeros((0, 0, 0))
 _EMPTY2 = np.zeros((0, 0))
@@ -399,9 +400,9 @@ def pack(
     F = np.empty(nf)
     I = np.empty(ni, dtype=np.int64)
     F[:_F_HDR] = (u_max, R_p, *tolerances)
-    I[:7] = (d, t, Zv.shape[1], n_screen, int(trees.roots.size), n_pd, n_fd)
-    I[7 : 7 + len(_F_FIELDS)] = foff
-    I[7 + len(_F_FIELDS) : _I_HDR] = ioff
+    I[:_N_DIMS] = (d, t, Zv.shape[1], n_screen, int(trees.roots.size), n_pd, n_fd)
+    I[_N_DIMS : _N_DIMS + len(_F_FIELDS)] = foff
+    I[_N_DIMS + len(_F_FIELDS) : _I_HDR] = ioff
     views: dict[str, np.ndarray] = {}
     for name, o in zip(_F_FIELDS, foff, strict=True):
         a = np.asarray(farr[name], dtype=float)

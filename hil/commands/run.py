@@ -9,15 +9,16 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rich.console import Console
-from rich.table import Table
-
 from hil.errors import InputError
-from hil.px4.autopilot import check_profile
-from hil.scenario import Scenario, load_scenario
+from hil.precheck import load_checked
+from hil.px4.profile import check_profile
 
 if TYPE_CHECKING:  # the runner (MuJoCo, protobuf) is imported only once every file has been validated
+    from rich.console import Console
+
+    from hil.controller_process import Prestart
     from hil.runner import RunResult, StartInfo
+    from hil.scenario import Scenario
     from hil.suite import SuiteEntry
 
 __all__ = ["register"]
@@ -36,6 +37,8 @@ def _seconds(t: float) -> str:
 
 
 def _print_result(console: Console, res: RunResult) -> None:
+    from rich.table import Table
+
     from hil.runner import check_table
 
     table = Table(title=f"{res.scenario} (seed {res.seed})", show_lines=False)
@@ -57,6 +60,33 @@ def _print_result(console: Console, res: RunResult) -> None:
 
 
 def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenario) -> RunResult:
+
+    from hil.controller_process import prestart
+
+    # The controller first: its start-up (interpreter, imports, law) overlaps the harness's (the runner's
+    # imports, the plant, the recorder). Until the run adopts it, release() stops it and removes its files.
+    pre = prestart(
+        sc,
+        Path(args.out),
+        seed=args.seed,
+        controller=args.controller,
+        clock_mode=args.clock,
+        scenario_path=path,
+        link=args.link,
+        signing_key=args.signing_key,
+        peer=args.peer,
+        profile=args.profile,
+    )
+    try:
+        return _run_adopting(args, console, path, sc, pre)
+    finally:
+        if pre is not None:
+            pre.release()
+
+
+def _run_adopting(
+    args: argparse.Namespace, console: Console, path: Path, sc: Scenario, pre: Prestart | None
+) -> RunResult:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from hil.runner import run
@@ -98,6 +128,7 @@ def _run_one(args: argparse.Namespace, console: Console, path: Path, sc: Scenari
             link=args.link,
             signing_key=args.signing_key,
             peer=args.peer,
+            prestart=pre,
         )
 
 
@@ -143,6 +174,27 @@ def _check_flags(args: argparse.Namespace, scenarios: list[tuple[Path, Scenario]
             raise InputError(f"--{exc}" if args.controller else f"{path}: {exc}") from None
 
 
+def validate(args: argparse.Namespace) -> None:
+    """Load and check every scenario file and flag (InputError: exit 2, one line) before the CLI builds its
+    console or anything heavy is imported; the scenarios go to :func:`cmd_run` as ``args.loaded``."""
+    paths: list[Path] = []
+    for p in args.scenarios:
+        path = Path(p)
+        paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
+    scenarios: list[tuple[Path, Scenario]] = []
+    for path in paths:  # validate every file before running any, in order
+        data = load_checked(path)  # the common bad file is rejected here, before pydantic is imported
+        from hil.scenario import parse_scenario
+
+        scenarios.append((path, parse_scenario(data, str(path))))
+    for path, sc in scenarios:
+        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
+        if why is not None:
+            raise InputError(f"{path}: {why}")
+    _check_flags(args, scenarios)
+    args.loaded = scenarios
+
+
 def cmd_run(args: argparse.Namespace, console: Console) -> int:
     """Validate every scenario file first, then run them; the exit code is the worst verdict's.
 
@@ -161,22 +213,14 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) -> int:
-    paths: list[Path] = []
-    for p in args.scenarios:
-        path = Path(p)
-        paths.extend(sorted(path.glob("*.yaml")) if path.is_dir() else [path])
-    scenarios = [(path, load_scenario(path)) for path in paths]  # validate every file before running any
-    for path, sc in scenarios:
-        why = check_profile(args.profile or sc.links.profile, args.clock or sc.clock.mode)
-        if why is not None:
-            raise InputError(f"{path}: {why}")
-    _check_flags(args, scenarios)
-    from hil.suite import SuiteEntry, run_parallel, write_junit, write_results
-
+    if getattr(args, "loaded", None) is None:
+        validate(args)
+    scenarios: list[tuple[Path, Scenario]] = args.loaded
     wall0 = time.monotonic()
     entries: list[SuiteEntry] = []
     if args.jobs > 1 and len(scenarios) > 1:
         from hil.progress import RunProgress
+        from hil.suite import SuiteEntry, run_parallel
 
         with RunProgress(console, len(scenarios), "suite", quiet=args.quiet) as prog:
 
@@ -203,14 +247,18 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
             )
     else:
         for path, sc in scenarios:
-            res = _run_one(args, console, path, sc)
+            res = _run_one(args, console, path, sc)  # imports the runner once the controller is started
             started.append(True)
             _print_result(console, res)
+            from hil.suite import SuiteEntry
+
             entries.append(SuiteEntry.from_result(path, res))
             if res.verdict.reason.startswith("interrupted"):
                 break  # Ctrl-C stops the whole command, not only the run it came in
     wall = time.monotonic() - wall0
     if len(entries) > 1:
+        from rich.table import Table
+
         t = Table(title="summary")
         for col in ("scenario", "verdict", "reason", "sim s", "wall s", "RTF"):
             t.add_column(col)
@@ -229,6 +277,8 @@ def _cmd_run(args: argparse.Namespace, console: Console, started: list[bool]) ->
             f"suite: {len(entries)} scenarios, {sum(e.passed for e in entries)} passed, sim {sim:.1f} s, "
             f"wall {wall:.1f} s, real-time factor {_rtf(sim, wall)} (--jobs {args.jobs})"
         )
+    from hil.suite import write_junit, write_results
+
     if args.junit:
         write_junit(entries, Path(args.junit))
     if args.result_json:
@@ -278,4 +328,4 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     r.add_argument("--junit", help="write a JUnit XML report here")
     r.add_argument("--result-json", help="write the results (verdicts, checks) as JSON here")
-    r.set_defaults(func=cmd_run)
+    r.set_defaults(func=cmd_run, prepare=validate)

@@ -164,7 +164,15 @@ JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
             "A fault's start/end (sim s) and its effect counters (frames suppressed, bytes altered, ...)",
         ),
     ),
-    VERDICT: ("hil.Verdict", _obj({"passed": _BOOL, "reason": _STR, "exit_code": _INT}, "Run verdict")),
+    VERDICT: (
+        "hil.Verdict",
+        _obj(
+            # only when not 0: link_drops (datagrams the kernel dropped on the link, hil.runner),
+            # gcs_unrecorded (ground-station frames past its recording bound, hil.gcs)
+            {"passed": _BOOL, "reason": _STR, "exit_code": _INT, "link_drops": _INT, "gcs_unrecorded": _INT},
+            "Run verdict",
+        ),
+    ),
 }
 
 
