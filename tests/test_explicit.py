@@ -17,7 +17,15 @@ from controllers.hybrid.controller import HybridOnline
 from controllers.hybrid.explicit import BuildOptions, HybridExplicit, sample_envelope, table_traversal
 from controllers.hybrid.lookup_kernel import STATUS_OFF_MANIFOLD, run
 from controllers.hybrid.mpc import build_specs
-from controllers.hybrid.tables import TableError, build_tables, default_table_path, header_path, load_tables
+from controllers.hybrid.tables import (
+    TableError,
+    build_main,
+    build_tables,
+    default_table_path,
+    filters_path,
+    header_path,
+    load_tables,
+)
 from controllers.model import VehicleModel
 
 N = 2
@@ -127,6 +135,56 @@ def test_mismatched_problem_is_refused(table: Path, tmp_path: Path) -> None:
         load_tables(other, build_specs(MODEL))
     with pytest.raises(TableError, match="missing"):
         load_tables(tmp_path / "nothing.npz.zst", build_specs(MODEL))
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    from controllers.hybrid.tables import _open
+
+    npz = _open(path, path.read_bytes())
+    return {k: npz[k] for k in npz.files}
+
+
+@pytest.mark.timeout(300)
+def test_rebuilt_partition_equals_a_full_build(
+    table: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """hil-controller build --partition: a partition first cut short, then rebuilt with the file's build
+    options, gives the file (regions, trees, filters) a fresh full build writes."""
+    out = tmp_path / table.name
+    shutil.copy(table, out)
+    shutil.copy(header_path(table), header_path(out))
+    shutil.copy(filters_path(table), filters_path(out))
+    hdr = json.loads(header_path(table).read_text())
+    assert "FF" in hdr["tables"]["lon/FF"]["sequences"] and len(hdr["tables"]["lon/FF"]["sequences"]) > 1
+    argv = ["--out", str(out), "--workers", "2", "--partition", "lon/FF/FF^2"]
+    assert build_main([*argv, "--max-seconds", "0.02"]) == 0
+    assert build_main(argv) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    got = json.loads(lines[-1])
+    assert got["partition"] == "lon/FF/FF^2" and got["complete"] is True
+    assert (
+        got["regions"] == hdr["tables"]["lon/FF"]["regions"][hdr["tables"]["lon/FF"]["sequences"].index("FF")]
+    )
+    fresh, rebuilt = _arrays(table), _arrays(out)
+    assert sorted(fresh) == sorted(rebuilt)
+    for k in fresh:
+        assert np.array_equal(fresh[k], rebuilt[k]), k
+    with np.load(filters_path(table)) as a, np.load(filters_path(out)) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            if k != "table_sha256":
+                assert np.array_equal(a[k], b[k]), k
+        assert str(b["table_sha256"]) == json.loads(header_path(out).read_text())["sha256"]
+    assert (
+        json.loads(header_path(out).read_text())["tables"]["lon/FF"]["regions"]
+        == hdr["tables"]["lon/FF"]["regions"]
+    )
+    load_tables(out, build_specs(MODEL))  # checksum and problem accepted
+    # bad input: one line, exit 2
+    for bad in ("lon/FF/PI^2", "lon/XX/FF^2", "lon/FF/FF^3", "lon/FF"):
+        assert build_main(["--out", str(out), "--partition", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("hil-controller build: "), err
 
 
 @pytest.mark.timeout(300)

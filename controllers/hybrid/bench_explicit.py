@@ -142,6 +142,7 @@ def bench_explicit(
             per[sub] = {**_stats(times), "in_domain": float(hits)}
         per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
         res["explicit"][method] = per
+    res["explicit"]["kernel"] = _time_kernel(tables, mpcs, cases)
     res["explicit"]["indexed_random"] = res["explicit"]["indexed"]
     ind = res["explicit"]["indexed"]["total_median_us"]
     for solver in SOLVERS:
@@ -155,6 +156,31 @@ def bench_explicit(
     for solver in SOLVERS:
         res[f"ratio_vs_{solver}_closed_loop"] = cl[f"ratio_vs_{solver}"]
     return res
+
+
+def _time_kernel(
+    tables: dict[str, dict[Mode, Table]], mpcs: dict[str, HybridMPC], cases: dict[str, list[Case]]
+) -> dict[str, Any]:
+    """The compiled kernel alone per subsystem step (``Table.evaluate_ref``: parameter map, trees,
+    region tests, Algorithm 1), on the same states as the law; ``ExplicitMPC.law`` adds its bookkeeping
+    and, where a truncated partition has no region, that sequence's online solve."""
+    per: dict[str, Any] = {}
+    for sub in SUBSYSTEMS:
+        parts = []
+        for _, mode, x0, mref in cases[sub]:
+            t = tables[sub][mode]
+            si = _seq_index(mpcs[sub], sub, mode)
+            parts.append((t, -1 if si is None else int(np.flatnonzero(t.seq_index == si)[0]), x0, mref))
+        for t, part, x0, mref in parts[:5]:
+            t.evaluate_ref(x0, mref, part, 0.0)  # warm-up (kernel load)
+        times = []
+        for t, part, x0, mref in parts:
+            t0 = time.perf_counter()
+            t.evaluate_ref(x0, mref, part, 0.0)
+            times.append(time.perf_counter() - t0)
+        per[sub] = _stats(times)
+    per["total_median_us"] = sum(per[s]["median_us"] for s in SUBSYSTEMS)
+    return per
 
 
 Call = tuple[Mode, np.ndarray, MPCReference, int | None]

@@ -50,7 +50,7 @@ from controllers.hybrid.lookup_kernel import _N_DIMS as _K_NDIMS
 from controllers.hybrid.lookup_kernel import KernelTable
 from controllers.hybrid.mpc import HybridSpecs, MPCConfig, _SequenceQP, build_specs, mode_sequences
 from controllers.hybrid.parametric import raw_qp
-from controllers.hybrid.search_tree import LeafFilters, SearchTrees, build_leaf_filters
+from controllers.hybrid.search_tree import LeafFilters, SearchTrees, build_leaf_filters, build_search_trees
 from controllers.model import VehicleModel
 
 log = logging.getLogger("hil-controller.build")
@@ -332,6 +332,208 @@ def index_tables(path: str | Path, workers: int = 2, command: str = "") -> dict[
     return header
 
 
+def parse_sequence(text: str, N: int) -> str:
+    """A mode sequence as the header names it (one letter per step, e.g. 'FFFFFFFFFF'), from that form
+    or from powers of the modes: 'FF^10', 'FF^3PI^7', 'FF PI^9' (ValueError naming the text)."""
+    t = text.replace(" ", "").upper()
+    if t and set(t) <= {"F", "P"} and len(t) == N:
+        return t
+    out, i = "", 0
+    while i < len(t):
+        mode = t[i : i + 2]
+        if mode not in ("FF", "PI"):
+            raise ValueError(f"mode sequence {text!r}: expected FF or PI at {t[i:]!r}")
+        i += 2
+        k = 1
+        if t[i : i + 1] == "^":
+            j = i + 1
+            while j < len(t) and t[j].isdigit():
+                j += 1
+            if j == i + 1:
+                raise ValueError(f"mode sequence {text!r}: a power needs a number after '^'")
+            k, i = int(t[i + 1 : j]), j
+        out += mode[0] * k
+    if len(out) != N:
+        raise ValueError(f"mode sequence {text!r} has {len(out)} steps, the table's horizon is N = {N}")
+    return out
+
+
+def _node_counts(trees: SearchTrees) -> tuple[np.ndarray, np.ndarray]:
+    """Internal nodes and leaves of each partition's tree (each tree is one contiguous block of both:
+    build_search_trees lays them out partition by partition)."""
+    S = int(trees.roots.size)
+    nodes, leaves = np.zeros(S, dtype=np.int64), np.zeros(S, dtype=np.int64)
+    for p in range(S):
+        stack = [int(trees.roots[p])]
+        while stack:
+            c = stack.pop()
+            if c < 0:
+                leaves[p] += 1
+            else:
+                nodes[p] += 1
+                stack += [int(trees.child[c, 0]), int(trees.child[c, 1])]
+    return nodes, leaves
+
+
+def _splice_trees(old: SearchTrees, new: SearchTrees, j: int, lo: int, n_old: int) -> SearchTrees:
+    """``old`` with partition j's tree replaced by ``new`` (a one-partition tree over regions 0..n_new-1
+    that become lo..lo+n_new-1); the later partitions' codes and region ids shift. Equal to the trees
+    build_search_trees grows for the whole table (each partition's tree depends on its own regions only)."""
+    nodes, leaves = _node_counts(old)
+    a, b = int(nodes[:j].sum()), int(nodes[: j + 1].sum())
+    la, lb = int(leaves[:j].sum()), int(leaves[: j + 1].sum())
+    dn, dl = new.plane.shape[0] - (b - a), (new.leaf_ptr.size - 1) - (lb - la)
+    n_new = int(new.leaf_ids.max()) + 1 if new.leaf_ids.size else 0
+    dr = n_new - n_old
+
+    def shift(c: np.ndarray, n0: int, l0: int) -> np.ndarray:
+        return np.where(c >= 0, c + n0, c - l0)
+
+    roots = old.roots.copy()
+    roots[j + 1 :] = shift(old.roots[j + 1 :], dn, dl)
+    roots[j] = int(shift(new.roots[:1], a, la)[0])
+    child = np.vstack([old.child[:a], shift(new.child, a, la), shift(old.child[b:], dn, dl)])
+    lens = np.diff(old.leaf_ptr)
+    lens = np.concatenate([lens[:la], np.diff(new.leaf_ptr), lens[lb:]])
+    ea, eb = int(old.leaf_ptr[la]), int(old.leaf_ptr[lb])
+    ids = np.concatenate([old.leaf_ids[:ea], new.leaf_ids + lo, old.leaf_ids[eb:] + dr])
+    return SearchTrees(
+        roots=roots.astype(np.int64),
+        plane=np.vstack([old.plane[:a], new.plane, old.plane[b:]]),
+        child=child.astype(np.int64),
+        leaf_ptr=np.concatenate([[0], np.cumsum(lens)]).astype(np.int64),
+        leaf_ids=ids.astype(np.int64),
+        screen=np.vstack([old.screen[:ea], new.screen, old.screen[eb:]]).astype(old.screen.dtype),
+        n_box_fallback=old.n_box_fallback,
+    )
+
+
+def _splice_table(t: Table, j: int, new: Table) -> Table:
+    """``t`` (file form: U law row 0) with partition j's regions, cost terms and completeness replaced
+    by those of the one-partition table ``new``."""
+    lo, hi = (int(x) for x in np.searchsorted(t.part, [j, j + 1]))
+    ra, rb = int(t.ptr[lo]), int(t.ptr[hi])
+    rows = np.diff(t.ptr)
+    ptr = np.concatenate([[0], np.cumsum(np.concatenate([rows[:lo], np.diff(new.ptr), rows[hi:]]))])
+
+    def regions(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.concatenate([a[:lo], b.astype(a.dtype, copy=False), a[hi:]])
+
+    per_part = {
+        "Y": t.Y.copy(),
+        "y": t.y.copy(),
+        "y0": t.y0.copy(),
+        "complete": (np.ones(t.seq_index.size, dtype=bool) if t.complete is None else t.complete.copy()),
+    }
+    for f in per_part:
+        per_part[f][j] = getattr(new, f)[0]
+    return Table(
+        spec=t.spec,
+        layout=t.layout,
+        Zv=t.Zv,
+        v_c=t.v_c,
+        T=t.T,
+        seq_index=t.seq_index,
+        part=regions(t.part, np.full(new.part.size, j)),
+        ptr=ptr.astype(t.ptr.dtype),
+        Hc=np.concatenate([t.Hc[:ra], new.Hc, t.Hc[rb:]]),
+        Kc=np.concatenate([t.Kc[:ra], new.Kc, t.Kc[rb:]]),
+        FU=regions(t.FU, new.FU[:, : t.FU.shape[1]]),
+        GU=regions(t.GU, new.GU[:, : t.GU.shape[1]]),
+        Qz=regions(t.Qz, new.Qz),
+        fz=regions(t.fz, new.fz),
+        gz=regions(t.gz, new.gz),
+        u_max=t.u_max,
+        R_p=t.R_p,
+        **per_part,
+    )
+
+
+def rebuild_partition(
+    path: str | Path,
+    partition: str,
+    max_seconds: float | None = None,
+    workers: int = 2,
+    command: str = "",
+) -> dict[str, Any]:
+    """Rebuild one mode-sequence partition of the table file ``path`` in place: ``partition`` is
+    'lon/FF/FF^10' (table, then the sequence, see :func:`parse_sequence`). The partition is explored
+    again with the file's recorded build options (``max_seconds``: its CPU budget instead), spliced
+    into its table, its search tree regrown and spliced in (the other partitions' trees are kept),
+    then that table's interval filters computed again (the others' copied from the old filter file).
+    The result equals a full build with those options. TableError: unknown partition, or a file
+    whose problem fingerprint this code does not reproduce."""
+    path = Path(path)
+    header, npz = _read(path)
+    parts = partition.split("/")
+    if len(parts) != 3:
+        raise TableError(f"--partition {partition!r}: expected TABLE/MODE/SEQUENCE, e.g. lon/FF/FF^10")
+    key = "/".join(parts[:2])
+    if key not in header.get("tables", {}):
+        raise TableError(f"{path}: no table {key!r} (it has {', '.join(header.get('tables', {}))})")
+    model = VehicleModel.from_mapping({k: v for k, v in header["problem"]["model"].items() if v is not None})
+    cfg = MPCConfig(**header["problem"]["config"])
+    N = int(header["problem"]["N"])
+    specs = build_specs(model, cfg, N)
+    if header.get("fingerprint") != _cached_fingerprint(specs, N):
+        raise TableError(f"{path}: problem fingerprint differs (mpc.py's QPs or references changed): rebuild")
+    try:
+        letters = parse_sequence(parts[2], N)
+    except ValueError as exc:
+        raise TableError(f"--partition {partition!r}: {exc}") from None
+    th = header["tables"][key]
+    if letters not in th["sequences"]:
+        raise TableError(f"{path}: table {key} has no partition for the mode sequence {parts[2]!r}")
+    j = th["sequences"].index(letters)
+    tables = _tables_of(path, npz, specs)
+    ts = next(t for t in table_specs(model, cfg) if t.key == key)
+    tab = tables[ts.subsystem][ts.mode]
+    if tab.trees is None:
+        raise TableError(f"{path}: {key} has no search trees (hil-controller build --index-only first)")
+    si = int(tab.seq_index[j])
+    rec = header.get("build", {}).get("options", {})
+    opts = BuildOptions(**{k: v for k, v in rec.items() if k in BuildOptions.__dataclass_fields__})
+    if max_seconds is not None:
+        opts = BuildOptions(**{**asdict(opts), "max_seconds": float(max_seconds)})
+    old_filters = _filter_arrays(path, str(header.get("sha256", "")))
+    t0 = time.perf_counter()
+    man = reference_manifold(ts, model, cfg, N)
+    spec = getattr(specs, ts.subsystem)
+    part = build_partition(specs, ts, man, si, mode_sequences(N)[si], opts)
+    _log_part(key, part, t0)
+    one = assemble_table(ts, spec, man, [part])
+    lo, hi = (int(x) for x in np.searchsorted(tab.part, [j, j + 1]))
+    new_tab = _splice_table(tab, j, one)
+    if one.part.size:
+        tree = build_search_trees(one.Hc, one.Kc, one.ptr, one.part, workers=workers, seed=j)
+    else:  # no region: one empty leaf, as build_search_trees grows for an empty partition
+        d = one.Hc.shape[1]
+        tree = SearchTrees(
+            roots=np.array([-1], dtype=np.int64),
+            plane=np.zeros((0, d + 1)),
+            child=np.zeros((0, 2), dtype=np.int64),
+            leaf_ptr=np.zeros(2, dtype=np.int64),
+            leaf_ids=np.zeros(0, dtype=np.int64),
+            screen=np.zeros((0, tab.trees.screen.shape[1]), dtype=tab.trees.screen.dtype),
+        )
+    new_tab.trees = _splice_trees(tab.trees, tree, j, lo, hi - lo)
+    tables[ts.subsystem][ts.mode] = new_tab
+    th["regions"][j] = len(part.regions)
+    th["stats"][j] = part.stats
+    header.setdefault("build", {}).setdefault("rebuilt", []).append(
+        {
+            "partition": partition,
+            "command": command,
+            "seconds": time.perf_counter() - t0,
+            "options": asdict(opts),
+        }
+    )
+    flat = {f"{s}/{m.value}": t for s, by_mode in tables.items() for m, t in by_mode.items()}
+    _index_and_write(path, flat, header, workers, command)
+    header["filters"] = write_filters(path, workers, only={key}, keep=old_filters)
+    return header
+
+
 @contextlib.contextmanager
 def _progress(total: int, what: str) -> Iterator[Callable[[], None]]:
     """A rich progress bar on a terminal (stderr); elsewhere the log lines are the progress."""
@@ -567,8 +769,24 @@ def _attach_filters(path: Path, sha256: str, tables: dict[str, dict[Mode, Table]
                 t._kernel = None
 
 
-def write_filters(path: str | Path, workers: int = 2) -> dict[str, Any]:
-    """Compute the interval filters of the table file ``path`` and write them beside it."""
+def _filter_arrays(path: Path, sha256: str) -> dict[str, np.ndarray]:
+    """The arrays of ``path``'s filter file when it was made for the table file of that sha256, else {}."""
+    try:
+        with np.load(filters_path(path), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files} if str(z["table_sha256"]) == sha256 else {}
+    except (OSError, ValueError, KeyError, EOFError):
+        return {}
+
+
+def write_filters(
+    path: str | Path,
+    workers: int = 2,
+    only: set[str] | None = None,
+    keep: dict[str, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """Compute the interval filters of the table file ``path`` and write them beside it; with ``only``
+    (table keys), those tables' filters, the others' taken from ``keep`` (a previous filter file's
+    arrays of the same trees) where it has them."""
     path = Path(path)
     header, npz = _read(path)
     model = VehicleModel.from_mapping({k: v for k, v in header["problem"]["model"].items() if v is not None})
@@ -578,10 +796,15 @@ def write_filters(path: str | Path, workers: int = 2) -> dict[str, Any]:
     with _progress(6, "interval filters") as advance:
         for by_mode in _tables_of(path, npz, specs).values():
             for t in by_mode.values():
+                name = t.spec.key.replace("/", "_")
+                if only is not None and t.spec.key not in only and keep and f"{name}/lo" in keep:
+                    for f in _FILTER_FIELDS:
+                        arrays[f"{name}/{f}"] = keep[f"{name}/{f}"]
+                    advance()
+                    continue
                 t1 = time.process_time()
                 tr = t.index(workers)
                 flt = build_leaf_filters(tr, t.Hc, t.Kc, t.ptr, t.part, INSIDE_TOL, workers)
-                name = t.spec.key.replace("/", "_")
                 for f in _FILTER_FIELDS:
                     arrays[f"{name}/{f}"] = np.asarray(getattr(flt, f))
                 stats[t.spec.key] = {"cpu_seconds_main": time.process_time() - t1}
@@ -607,10 +830,20 @@ def build_main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--n-check", type=int, default=BuildOptions.n_check, help="hole-check samples per round")
     p.add_argument("--max-regions", type=int, default=BuildOptions.max_regions, help="per sequence")
-    p.add_argument("--max-seconds", type=float, default=BuildOptions.max_seconds, help="per sequence")
+    p.add_argument(
+        "--max-seconds",
+        type=float,
+        help=f"CPU budget per sequence (default {BuildOptions.max_seconds:g}; with --partition, the file's)",
+    )
     p.add_argument("--subsystems", default=",".join(SUBSYSTEMS))
     p.add_argument(
         "--index-only", action="store_true", help="only recompute the search trees of the existing --out file"
+    )
+    p.add_argument(
+        "--partition",
+        metavar="TABLE/MODE/SEQUENCE",
+        help="rebuild only this partition of the existing --out file, e.g. lon/FF/FF^10 (its build options"
+        " as recorded, --max-seconds its CPU budget), then its table's search tree and filters",
     )
     p.add_argument(
         "--filters-only",
@@ -620,6 +853,38 @@ def build_main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr)
     cmd = "hil-controller build " + " ".join(argv if argv is not None else sys.argv[2:])
+    if args.partition:
+        target = Path(args.out) if args.out else default_table_path(VehicleModel().N)
+        try:
+            header = rebuild_partition(target, args.partition, args.max_seconds, args.workers, cmd.strip())
+        except TableError as exc:
+            sys.stderr.write(f"hil-controller build: {exc}\n")
+            return 2
+        key, seq = args.partition.rsplit("/", 1)
+        th = header["tables"][key]
+        j = th["sequences"].index(parse_sequence(seq, int(header["problem"]["N"])))
+        st = th["stats"][j]
+        sys.stdout.write(
+            json.dumps(
+                {
+                    "out": str(target),
+                    "partition": args.partition,
+                    "regions": th["regions"][j],
+                    "complete": bool(st.get("complete", 1.0) > 0.5),
+                    "cpu_seconds": st.get("cpu_seconds"),
+                    "filters": header["filters"],
+                },
+                default=float,
+            )
+            + "\n"
+        )
+        if st.get("complete", 1.0) < 0.5:
+            log.warning(
+                "incomplete partition: %s: %d regions (a larger --max-seconds finishes it)",
+                args.partition,
+                th["regions"][j],
+            )
+        return 0
     if args.index_only or args.filters_only:
         target = Path(args.out) if args.out else default_table_path(VehicleModel().N)
         try:
@@ -644,7 +909,11 @@ def build_main(argv: list[str] | None = None) -> int:
         model,
         None,
         model.N,
-        BuildOptions(n_check=args.n_check, max_regions=args.max_regions, max_seconds=args.max_seconds),
+        BuildOptions(
+            n_check=args.n_check,
+            max_regions=args.max_regions,
+            max_seconds=BuildOptions.max_seconds if args.max_seconds is None else args.max_seconds,
+        ),
         workers=args.workers,
         command=cmd.strip(),
         subsystems=tuple(args.subsystems.split(",")),
@@ -655,7 +924,7 @@ def build_main(argv: list[str] | None = None) -> int:
     incomplete = [
         f"{k} {seq}: {st.get('regions', 0):.0f} regions, {st.get('holes_last_round', 0):.0f} uncovered of "
         f"{args.n_check} samples in the last round after {st.get('cpu_seconds', 0):.0f} s CPU "
-        f"(--max-seconds {args.max_seconds:g}; a larger --max-seconds finishes it)"
+        f"(--max-seconds {args.max_seconds or BuildOptions.max_seconds:g}; a larger --max-seconds finishes it)"
         for k, v in header["tables"].items()
         for seq, st in zip(v["sequences"], v["stats"], strict=True)
         if st.get("complete", 1.0) < 0.5
