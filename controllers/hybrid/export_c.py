@@ -5,9 +5,10 @@ Output (``--out DIR``): ``explicit_law.h`` (types, the API, the table declaratio
 full costs, the out-of-domain result, the LQR fallback law) and one ``el_<sub>_<mode>.c`` per table with
 its static const arrays. No heap, nothing from libm but ``fabs``, no global mutable state.
 
-The kernel is :func:`controllers.hybrid.lookup_kernel.evaluate` statement for statement (same loops, same
-order of the floating-point operations), so in double precision it returns the same region and the
-same input. ``--float32`` stores the region data (rows, laws, costs, tree planes) as float and keeps
+The kernel is :func:`controllers.hybrid.lookup_kernel.evaluate`'s arithmetic statement for statement (same
+loops, same order of the floating-point operations), so in double precision it returns the same region
+and the same input; it computes a candidate's cost before its full region test and skips the test when
+that cost could not replace the best so far (which changes no result, only which regions are tested). ``--float32`` stores the region data (rows, laws, costs, tree planes) as float and keeps
 the arithmetic and the parameter map in double: it halves the flash, and the agreement is measured
 (``hil bench controller --c --float32``).
 
@@ -317,7 +318,8 @@ typedef struct {{
     int32_t region;    /* table region, -1 out of domain */
     int32_t partition; /* partition of the region, -1 */
     int32_t sequence;  /* mode-sequence index (controllers/hybrid/mpc.py mode_sequences), -1 */
-    int32_t n_hits;    /* regions that hold the state */
+    int32_t n_hits;    /* regions found to hold the state that replaced the best so far (a region
+                          whose cost could not is not tested); >= 1 exactly when status is EL_OK */
     double u0;         /* input, saturated at u_max; u_prev out of domain */
     double cost;       /* full cost J of the region (parameter-only terms included) */
 }} el_result;
@@ -470,15 +472,23 @@ static double acc_dot(double s, const el_real *h, const double *z, int32_t d)
     }
 }
 
-/* 1 when zeta is in region r by leaf entry e: its screening rows first, then all its rows */
-static int inside(const el_table *t, int32_t e, int32_t r, const double *zeta)
+/* 0 when one of leaf entry e's screening rows excludes zeta (most entries fail there) */
+static int screened(const el_table *t, int32_t e, const double *zeta)
 {
     const int32_t d = t->d, ns = t->n_screen;
-    int32_t q, k;
+    int32_t q;
     for (q = e * ns; q < (e + 1) * ns; q++) {
         const int32_t row = t->screen_row[q];
         if (acc_dot(-(double)t->Kc[row], t->Hc + (int64_t)row * d, zeta, d) > EL_INSIDE_TOL) return 0;
     }
+    return 1;
+}
+
+/* 1 when zeta is in region r (all its rows) */
+static int inside(const el_table *t, int32_t r, const double *zeta)
+{
+    const int32_t d = t->d;
+    int32_t k;
     for (k = t->ptr[r]; k < t->ptr[r + 1]; k++)
         if (acc_dot(-(double)t->Kc[k], t->Hc + (int64_t)k * d, zeta, d) > EL_INSIDE_TOL) return 0;
     return 1;
@@ -539,9 +549,9 @@ int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev,
             if ((double)fh[0] < s0) continue;
             for (m = 1; m < nfd; m++)
                 if ((double)fl[m] > fs[m] || (double)fh[m] < fs[m]) break;
-            if (m == nfd && inside(t, j, t->leaf_ids[j], zeta)) hits[nl++] = t->leaf_ids[j];
+            if (m == nfd && screened(t, j, zeta)) hits[nl++] = t->leaf_ids[j];
         }
-        for (a = 1; a < nl; a++) { /* the leaf's hits in table order */
+        for (a = 1; a < nl; a++) { /* the leaf's candidates in table order */
             const int32_t r = hits[a];
             int32_t b = a - 1;
             while (b >= 0 && hits[b] > r) {
@@ -561,11 +571,14 @@ int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev,
         }
         for (a = 0; a < nl; a++) {
             /* Algorithm 1's comparison, in table order (partitions are contiguous id ranges), the order
-               the Python kernel compares them in */
-            const int32_t r = hits[a];
+               the Python kernel compares them in. A candidate's cost first: one that would not replace
+               the best so far changes nothing whether or not it holds zeta, so only the others get the
+               full region test (the result is Algorithm 1's over every region that holds zeta); until a
+               first region holds zeta, each candidate is tested before its cost */
+            const int32_t r = hits[a], tested = best < 0; /* no best yet: the region test first */
             const el_real *L = t->law + (int64_t)r * (2 + 2 * d + d * (d + 1) / 2), *q = L + 2 + d;
             double J = J_seq + L[1], u = L[0], tie;
-            nh++;
+            if (tested && !inside(t, r, zeta)) continue;
             for (i = 0; i < d; i++) u += L[2 + i] * zeta[i];
             for (i = 0; i < d; i++) { /* + sum_i zeta_i (f_i + sum_j>=i Qu_ij zeta_j) */
                 double acc = *q++;
@@ -573,12 +586,9 @@ int el_evaluate(const el_table *t, const double *v, int32_t part, double u_prev,
                 J += zeta[i] * acc;
             }
             tie = EL_TIE_TOL * (1.0 + fabs(J));
-            if (J < J_min - tie) {
-                J_min = J;
-                u_opt = u;
-                best = r;
-                J_best = J;
-            } else if (fabs(J - J_min) <= tie && u * t->R_p * u <= u_opt * t->R_p * u_opt) {
+            if ((J < J_min - tie || (fabs(J - J_min) <= tie && u * t->R_p * u <= u_opt * t->R_p * u_opt)) &&
+                (tested || inside(t, r, zeta))) {
+                nh++;
                 J_min = J;
                 u_opt = u;
                 best = r;

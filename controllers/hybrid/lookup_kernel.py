@@ -315,6 +315,37 @@ def run(k: KernelTable, v: np.ndarray, part: int, u_prev: float) -> tuple[float,
     return evaluate(v, _EMPTY3, _EMPTY2, _EMPTY2, _EMPTY1, part, u_prev, k.F, k.I, k.hits)  # type: ignore[no-any-return]
 
 
+def _scan_first(
+    leaf_ptr: np.ndarray, flo: np.ndarray, fhi: np.ndarray, leaf_dir: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per leaf, its filter directions reordered so that the first (the one the kernel's binary search and
+    backward scan run along) scans the fewest entries, on the entries' own interval midpoints as probes:
+    sorted by lower end, the scan from a probe s visits the entries at or below s whose running maximum of
+    upper ends reaches s (a nondecreasing sequence: a count by two binary searches). The order of the
+    directions changes which entries are visited first, never which pass (every interval is tested)."""
+    flo, fhi, leaf_dir = flo.copy(), fhi.copy(), leaf_dir.copy()
+    n_fd = flo.shape[1]
+    for lf in range(leaf_ptr.size - 1):
+        a, b = int(leaf_ptr[lf]), int(leaf_ptr[lf + 1])
+        if b - a < 8:
+            continue
+        cost = np.zeros(n_fd)
+        for m in range(n_fd):
+            order = np.argsort(flo[a:b, m], kind="stable")
+            lo, hi = flo[a:b, m][order], fhi[a:b, m][order]
+            pm = np.maximum.accumulate(hi)
+            probe = 0.5 * (lo + hi)
+            cost[m] = float(np.sum(np.searchsorted(lo, probe, "right") - np.searchsorted(pm, probe, "left")))
+        m0 = int(np.argmin(cost))
+        if m0 == 0 or cost[m0] >= cost[0]:
+            continue
+        perm = [m0] + [m for m in range(n_fd) if m != m0]
+        flo[a:b] = flo[a:b][:, perm]
+        fhi[a:b] = fhi[a:b][:, perm]
+        leaf_dir[lf] = leaf_dir[lf][perm]
+    return flo, fhi, leaf_dir
+
+
 def pack(
     Zv: np.ndarray,
     T: np.ndarray,
@@ -360,6 +391,9 @@ def pack(
     n_fd = flt.leaf_dir.shape[1]
     flo = np.asarray(flt.lo, dtype=np.float64).reshape(-1, n_fd)
     fhi = np.asarray(flt.hi, dtype=np.float64).reshape(-1, n_fd)
+    leaf_dir = np.asarray(flt.leaf_dir, dtype=np.float64)
+    if n_fd > 1 and filters is not None:
+        flo, fhi, leaf_dir = _scan_first(leaf_ptr, flo, fhi, leaf_dir)
     # by leaf, then by the lower end along the leaf's first direction
     order = np.lexsort((np.arange(flo.shape[0]), flo[:, 0], leaf_of))
     flo, fhi = flo[order], fhi[order]
@@ -382,7 +416,7 @@ def pack(
     farr = {
         "zval": Zv[np.repeat(np.arange(d), [a.size for a in nz]), zidx], "Tt": T.T, "v_c": v_c,
         "Hc": Hc, "Kc": Kc, "law": law, "seq": seq, "plane": trees.plane, "screen": screen,
-        "fdir": flt.leaf_dir.reshape(n_leaves * n_fd, d), "flo": flo, "fhi": fhi, "fpm": fpm,
+        "fdir": leaf_dir.reshape(n_leaves * n_fd, d), "flo": flo, "fhi": fhi, "fpm": fpm,
         "pdir": flt.part_dir.reshape(S * n_pd, d), "plo": flt.part_lo.ravel(), "phi": flt.part_hi.ravel(),
     }  # fmt: skip
     iarr = {
