@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from controllers.hybrid.automaton import Mode
-from controllers.hybrid.bench_explicit import _seq_index, _tables, envelope_cases
+from controllers.hybrid.bench_explicit import _seq_index, _tables, closed_loop_calls, envelope_cases
 from controllers.hybrid.explicit import SUBSYSTEMS, Table
 from controllers.hybrid.export_c import CFLAGS, c_compiler, export_c
 from controllers.hybrid.tables import default_table_path, filters_path, header_path
@@ -188,6 +188,35 @@ def _cases(
     return cs, ref
 
 
+def _closed_loop_cases(
+    tables: dict[str, dict[Mode, Table]], calls: dict[str, list[Any]], nv_max: int
+) -> tuple[Cases, np.ndarray]:
+    """Driver cases of a closed-loop docking (bench_explicit.closed_loop_calls) in the controller's order,
+    lon, lat, alt per step, so that each lookup meets the caches the previous steps left; their subsystems."""
+    rows: list[tuple[int, int, np.ndarray]] = []
+    subs: list[str] = []
+    steps = min(len(calls[s]) for s in SUBSYSTEMS)
+    for k in range(steps):
+        for sub in SUBSYSTEMS:
+            mode, x0, mref, si = calls[sub][k]
+            t = tables[sub][mode]
+            hit = np.flatnonzero(t.seq_index == si) if si is not None else np.zeros(0, dtype=int)
+            part = int(hit[0]) if hit.size else -1
+            vv = np.zeros(nv_max)
+            v = np.concatenate([x0, t.layout.vec(mref)])
+            vv[: v.size] = v
+            rows.append((_ORDER.index(f"{sub}/{mode.value}"), part, vv))
+            subs.append(sub)
+    n = len(rows)
+    cs = Cases(
+        np.array([r[0] for r in rows], dtype=np.int32),
+        np.array([r[1] for r in rows], dtype=np.int32),
+        np.zeros(n),
+        np.array([r[2] for r in rows]).reshape(n, nv_max),
+    )
+    return cs, np.array(subs)
+
+
 @dataclass
 class VerifyCases:
     """The ``--verify`` states as driver cases and the Python kernel's answers on them (one draw serves
@@ -296,6 +325,20 @@ def bench_c(
             "n": int(t_us.size),
         }
     timing["total_median_us"] = sum(timing[s]["median_us"] for s in SUBSYSTEMS)
+    # the same per-step times along a closed-loop docking (the Python bench's closed-loop calls): in a
+    # controller consecutive steps look up nearby states, so they meet warm caches, where the seeded
+    # states above each meet the caches another part of the 70 MB of tables left
+    cl_cases, cl_subs = _closed_loop_cases(tables, closed_loop_calls(model, table_path), b.nv_max)
+    cl = run_c(b, cl_cases)
+    timing["closed_loop"] = {
+        sub: {
+            "median_us": float(np.median(cl["t"][cl_subs == sub] * 1e6)),
+            "p99_us": float(np.percentile(cl["t"][cl_subs == sub] * 1e6, 99)),
+            "n": int(np.sum(cl_subs == sub)),
+            "in_domain": int(np.sum(cl["status"][cl_subs == sub] == 1)),
+        }
+        for sub in SUBSYSTEMS
+    }
     sizes = (b.lib / "explicit_law.h").read_text().split("Sizes measured")[1].split("*\n")[0]
     out: dict[str, Any] = {
         "library": str(b.lib),

@@ -419,14 +419,10 @@ def _splice_table(t: Table, j: int, new: Table) -> Table:
     def regions(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.concatenate([a[:lo], b.astype(a.dtype, copy=False), a[hi:]])
 
-    per_part = {
-        "Y": t.Y.copy(),
-        "y": t.y.copy(),
-        "y0": t.y0.copy(),
-        "complete": (np.ones(t.seq_index.size, dtype=bool) if t.complete is None else t.complete.copy()),
-    }
-    for f in per_part:
-        per_part[f][j] = getattr(new, f)[0]
+    Y, y, y0 = t.Y.copy(), t.y.copy(), t.y0.copy()
+    complete = np.ones(t.seq_index.size, dtype=bool) if t.complete is None else t.complete.copy()
+    Y[j], y[j], y0[j] = new.Y[0], new.y[0], new.y0[0]
+    complete[j] = True if new.complete is None else new.complete[0]
     return Table(
         spec=t.spec,
         layout=t.layout,
@@ -445,7 +441,10 @@ def _splice_table(t: Table, j: int, new: Table) -> Table:
         gz=regions(t.gz, new.gz),
         u_max=t.u_max,
         R_p=t.R_p,
-        **per_part,
+        Y=Y,
+        y=y,
+        y0=y0,
+        complete=complete,
     )
 
 
