@@ -105,6 +105,11 @@ class GroundStation:
         return self.link.port
 
     # -- hooks ---------------------------------------------------------------------------------------
+    def quiet_between_polls(self) -> bool:
+        """True when :meth:`step` does nothing between multiples of ``POLL_PERIOD_US`` (no ``max_rtf``
+        pacing, and sim time has started): the runner may then run those steps back to back."""
+        return not self.max_rtf and self._wall0 is not None
+
     def step(self, runner: RunView) -> None:
         t = runner.plant.t_us
         if t % POLL_PERIOD_US and not self.max_rtf and self._wall0 is not None:

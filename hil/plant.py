@@ -222,6 +222,15 @@ class Plant:
         self.external_force = np.zeros(3)  # world-frame force (N) from gusts, wall turbulence
         self.command = (0.0, 0.0, 0.0, vehicle.mass_kg * 9.81)
         self._warnings_seen = 0
+        # Views into mjData (valid for its lifetime) and the loop's constants, for advance()'s hot path.
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        self._xf = self.data.xfrc_applied[self._body]
+        a = vehicle.attitude
+        ix, iy, iz = vehicle.inertia_kgm2
+        self._k = (
+            a.roll.c, a.roll.b, a.roll.b_d, a.pitch.c, a.pitch.b, a.pitch.b_d,
+            a.yaw.c, a.yaw.c - a.yaw.b, a.yaw.b_d, ix, iy, iz, iz - iy, ix - iz, iy - ix,
+        )  # fmt: skip
 
     def _mixer_inverse(self) -> np.ndarray:
         m = self.model
@@ -251,55 +260,86 @@ class Plant:
 
     def step(self) -> None:
         """Advance one physics step: attitude loop, mixer, rotor lag, drag, MuJoCo."""
+        self.advance(1)
+
+    def advance(self, n: int) -> int:
+        """Advance ``n`` physics steps (each: attitude loop, mixer, rotor lag, drag, MuJoCo) with the
+        command, rotor efficiencies and external force as they are now; returns the steps done.
+
+        Stops early, after the step where MuJoCo reset mjData (its time left the plant's clock), so that
+        :meth:`new_warning` reports it at that step. The arithmetic is that of the plain per-step loop,
+        operation for operation, on Python floats (the same IEEE doubles numpy would compute), so the
+        trajectory is bit-identical whatever ``n`` the caller groups the steps by.
+        """
         d = self.data
-        v = self.vehicle
-        qp = d.qpos
-        roll, pitch, yaw = quat_to_euler((qp[3], qp[4], -qp[5], -qp[6]))  # FLU/world -> FRD/NED
-        w = d.qvel
-        p, q, r = float(w[3]), -float(w[4]), -float(w[5])  # body rates FLU -> FRD
-        sr, cr = math.sin(roll), math.cos(roll)
-        cp, tp = math.cos(pitch), math.tan(pitch)
-        droll = p + sr * tp * q + cr * tp * r
-        dpitch = cr * q - sr * r
-        dyaw = (sr * q + cr * r) / cp
-        rr, pr, yr, thrust = self.command
-        a = v.attitude
-        acc_roll = a.roll.c * rr - a.roll.b * roll - a.roll.b_d * droll
-        acc_pitch = a.pitch.c * pr - a.pitch.b * pitch - a.pitch.b_d * dpitch
-        # c*yr - b*yaw written so that the yaw error wraps at +-pi.
-        yerr = math.remainder(yr - yaw, 2 * math.pi)
-        acc_yaw = a.yaw.c * yerr + (a.yaw.c - a.yaw.b) * yaw - a.yaw.b_d * dyaw
-        # Body angular accelerations that realise those Euler accelerations (W^-1, dW/dt * w neglected).
-        wp = acc_roll - math.sin(pitch) * acc_yaw
-        wq = cr * acc_pitch + sr * cp * acc_yaw
-        wr = -sr * acc_pitch + cr * cp * acc_yaw
-        ix, iy, iz = v.inertia_kgm2
-        # Body torques (FRD), then to FLU (flip y, z), then the mixer: plain floats, this is the hot path.
-        tx = ix * wp + (iz - iy) * q * r
-        ty = -(iy * wq + (ix - iz) * p * r)
-        tz = -(iz * wr + (iy - ix) * p * q)
-        mi = self._mix_rows
-        fmax = v.rotor_max_thrust_n
+        qpos, qvel, ctrl, xf = self._qpos, self._qvel, self._ctrl, self._xf
+        model = self.model
+        mj_step = mujoco.mj_step
+        atan2, asin, sin, cos, tan, remainder = math.atan2, math.asin, math.sin, math.cos, math.tan, math.remainder
+        (kr_c, kr_b, kr_bd, kp_c, kp_b, kp_bd, ky_c, ky_cb, ky_bd, ix, iy, iz, izy, ixz, iyx) = self._k
+        m0, m1, m2, m3 = self._mix_rows
+        fmax = self.vehicle.rotor_max_thrust_n
+        a_up, a_down = self._alpha_up, self._alpha_down
+        m_kg = self.vehicle.mass_kg
+        lx, ly, lz = self.vehicle.drag_per_s
         rotor = self._rotor
-        eff = self.rotor_efficiency
-        for i in range(4):
-            row = mi[i]
-            c = row[0] * thrust + row[1] * tx + row[2] * ty + row[3] * tz
+        dt_us = self.dt_us
+        two_pi = 2 * math.pi
+        tol = 0.5e-6 * dt_us
+        rr, pr, yr, thrust = self.command
+        e0, e1, e2, e3 = self.rotor_efficiency
+        ef0, ef1, ef2 = self.external_force.tolist()
+        f0, f1, f2, f3 = rotor
+        done = 0
+        while done < n:
+            _, _, _, w, x, qy, qz = qpos.tolist()
+            # quat_to_euler of (w, x, -y, -z): FLU/world -> FRD/NED
+            y = -qy
+            z = -qz
+            roll = atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+            pitch = asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+            yaw = atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            v0, v1, v2, wx, wy, wz = qvel.tolist()
+            p, q, r = wx, -wy, -wz  # body rates FLU -> FRD
+            sr, cr = sin(roll), cos(roll)
+            cp, tp = cos(pitch), tan(pitch)
+            droll = p + sr * tp * q + cr * tp * r
+            dpitch = cr * q - sr * r
+            dyaw = (sr * q + cr * r) / cp
+            acc_roll = kr_c * rr - kr_b * roll - kr_bd * droll
+            acc_pitch = kp_c * pr - kp_b * pitch - kp_bd * dpitch
+            # c*yr - b*yaw written so that the yaw error wraps at +-pi.
+            yerr = remainder(yr - yaw, two_pi)
+            acc_yaw = ky_c * yerr + ky_cb * yaw - ky_bd * dyaw
+            # Body angular accelerations that realise those Euler accelerations (W^-1, dW/dt * w neglected).
+            wp = acc_roll - sin(pitch) * acc_yaw
+            wq = cr * acc_pitch + sr * cp * acc_yaw
+            wr = -sr * acc_pitch + cr * cp * acc_yaw
+            # Body torques (FRD), then to FLU (flip y, z), then the mixer and each rotor's first-order lag.
+            tx = ix * wp + izy * q * r
+            ty = -(iy * wq + ixz * p * r)
+            tz = -(iz * wr + iyx * p * q)
+            c = m0[0] * thrust + m0[1] * tx + m0[2] * ty + m0[3] * tz
             c = 0.0 if c < 0.0 else (fmax if c > fmax else c)
-            f = rotor[i]
-            f += (self._alpha_up if c > f else self._alpha_down) * (c - f)
-            rotor[i] = f
-            d.ctrl[i] = f * eff[i]
-        vel = d.qvel
-        m_kg = v.mass_kg
-        lx, ly, lz = v.drag_per_s
-        ef = self.external_force
-        xf = d.xfrc_applied[self._body]
-        xf[0] = -m_kg * lx * vel[0] + ef[0]
-        xf[1] = -m_kg * ly * vel[1] + ef[1]
-        xf[2] = -m_kg * lz * vel[2] + ef[2]
-        mujoco.mj_step(self.model, self.data)
-        self.t_us += self.dt_us
+            f0 += (a_up if c > f0 else a_down) * (c - f0)
+            c = m1[0] * thrust + m1[1] * tx + m1[2] * ty + m1[3] * tz
+            c = 0.0 if c < 0.0 else (fmax if c > fmax else c)
+            f1 += (a_up if c > f1 else a_down) * (c - f1)
+            c = m2[0] * thrust + m2[1] * tx + m2[2] * ty + m2[3] * tz
+            c = 0.0 if c < 0.0 else (fmax if c > fmax else c)
+            f2 += (a_up if c > f2 else a_down) * (c - f2)
+            c = m3[0] * thrust + m3[1] * tx + m3[2] * ty + m3[3] * tz
+            c = 0.0 if c < 0.0 else (fmax if c > fmax else c)
+            f3 += (a_up if c > f3 else a_down) * (c - f3)
+            ctrl[:] = (f0 * e0, f1 * e1, f2 * e2, f3 * e3)
+            xf[:3] = (-m_kg * lx * v0 + ef0, -m_kg * ly * v1 + ef1, -m_kg * lz * v2 + ef2)
+            mj_step(model, d)
+            self.t_us += dt_us
+            done += 1
+            if abs(d.time - self.t_us * 1e-6) > tol:
+                break  # MuJoCo reset mjData: new_warning says so at this step
+        rotor[:] = (f0, f1, f2, f3)
+        return done
 
     def new_warning(self, counters_every_us: int = WARNING_CHECK_US) -> str | None:
         """One line when MuJoCo has warned since the last call (unstable state, contact or constraint

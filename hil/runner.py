@@ -37,6 +37,7 @@ from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
 from hil.excitation import ExcitationHook
+from hil.gcs import POLL_PERIOD_US as GCS_POLL_PERIOD_US
 from hil.gcs import GroundStation
 from hil.links import protocol
 from hil.links.frames import world_to_ned
@@ -48,6 +49,7 @@ from hil.links.udp import MavlinkEndpoint, Received, is_loopback
 from hil.mission import Mission
 from hil.plant import (
     CONTACT_OFFSET_M,
+    WARNING_CHECK_US,
     AttitudeLoop,
     Obstacle,
     PipeWall,
@@ -864,6 +866,7 @@ class Runner:
         assert self.link is not None
         plant = self.plant
         next_progress = 0
+        periods = self._event_periods()
         while plant.t_us < end_us:
             t = plant.t_us
             clock.t_us = t
@@ -943,16 +946,71 @@ class Runner:
                 self._handle(self.link.poll(0.0), -1)
                 if self.link.refused_new:
                     self._log_refused()
-            plant.step()
+            # Steps with nothing due run back to back (no tick, frame, truth, setpoint, hook or check falls
+            # on them): the same steps, in the same order, without the per-step bookkeeping above.
+            n = self._quiet_steps(t, end_us, next_progress, periods) if self._batchable() else 1
+            if n == 1:
+                plant.step()
+            else:
+                plant.advance(n)
             unstable = plant.new_warning()
             if unstable:  # MuJoCo reset or overflowed: the rest of the run would measure nothing real
                 self.log("error", unstable)
                 return unstable
-            clock.advance()
+            if n == 1:
+                clock.advance()
+            else:
+                clock.t_us = plant.t_us  # lockstep only: advance() would add dt and never sleep
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
                 self.on_progress(plant.t_us / 1e6, self.sc.duration_s)
         return None
+
+    def _batchable(self) -> bool:
+        """Whether quiet physics steps may run back to back: lockstep on UDP, native profile, and every
+        step hook one with nothing to do between events (no faults, no CAN route, no excitation; the
+        ground station only at its polls). Asked at every event: a fault injected from the ground station
+        makes the fault engine's hook busy from then on."""
+        if not self.lockstep or self.px4 is not None or not isinstance(self.link, MavlinkEndpoint):
+            return False
+        for hook in self.step_hooks:
+            if hook == self.faults.step and not self.faults.slots:
+                continue
+            if hook == self.can.step and self.can.link is None:
+                continue
+            if self.gcs is not None and hook == self.gcs.step and self.gcs.quiet_between_polls():
+                continue  # its polls are events (_event_periods)
+            return False
+        return True
+
+    def _quiet_steps(self, t: int, end_us: int, next_progress: int, periods: tuple[int, ...]) -> int:
+        """Physics steps from ``t`` until the next step at which something is due (>= 1): a control tick,
+        a sensor sample, a truth sample, a HEARTBEAT, a pending setpoint, a warning-counter check, a
+        progress report or the end. Every event of the loop falls on a multiple of its period, so the
+        next one is the next multiple of lcm(period, dt) (a period need not be a multiple of dt)."""
+        dt = self.dt_us
+        nxt = end_us
+        for period in periods:
+            e = (t // period + 1) * period
+            if e < nxt:
+                nxt = e
+        if self._pending:
+            e = self._pending[0][0]
+            if e < nxt:
+                nxt = e
+        if self.on_progress is not None and next_progress < nxt:
+            nxt = next_progress
+        n = -(-(nxt - t) // dt)
+        return n if n > 1 else 1
+
+    def _event_periods(self) -> tuple[int, ...]:
+        """The periods (us) of the loop's events, each as lcm(period, dt): the steps it falls on."""
+        dt = self.dt_us
+        base = {self.ctrl_period_us, self.truth_period_us, WARNING_CHECK_US, 1_000_000}
+        if self.gcs is not None:
+            base.add(GCS_POLL_PERIOD_US)
+        base |= set(self.sensors.periods.values())
+        return tuple(sorted({math.lcm(p, dt) for p in base}))
 
     def _new_tick(self, t: int, clock: Clock) -> None:
         """A control tick starts: write the last one's timing, renew the link's budgets."""
