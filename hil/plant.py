@@ -19,7 +19,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from hil.links.frames import quat_to_euler, quat_world_flu_to_ned_frd
+from hil.links.frames import quat_to_euler
 
 ASSET = "aslquad.xml"
 PAD_RADIUS_M = 0.015
@@ -225,6 +225,8 @@ class Plant:
         # Views into mjData (valid for its lifetime) and the loop's constants, for advance()'s hot path.
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self._xf = self.data.xfrc_applied[self._body]
+        self._sensordata, self._site_xpos = self.data.sensordata, self.data.site_xpos
+        self._surface_x = world.surface_x()
         a = vehicle.attitude
         ix, iy, iz = vehicle.inertia_kgm2
         self._k = (
@@ -275,7 +277,14 @@ class Plant:
         qpos, qvel, ctrl, xf = self._qpos, self._qvel, self._ctrl, self._xf
         model = self.model
         mj_step = mujoco.mj_step
-        atan2, asin, sin, cos, tan, remainder = math.atan2, math.asin, math.sin, math.cos, math.tan, math.remainder
+        atan2, asin, sin, cos, tan, remainder = (
+            math.atan2,
+            math.asin,
+            math.sin,
+            math.cos,
+            math.tan,
+            math.remainder,
+        )
         (kr_c, kr_b, kr_bd, kp_c, kp_b, kp_bd, ky_c, ky_cb, ky_bd, ix, iy, iz, izy, ixz, iyx) = self._k
         m0, m1, m2, m3 = self._mix_rows
         fmax = self.vehicle.rotor_max_thrust_n
@@ -379,25 +388,26 @@ class Plant:
 
     def truth(self) -> Truth:
         """The true state now."""
-        d = self.data
-        pos = d.qpos[:3].copy()
-        quat = d.qpos[3:7].copy()
+        qpos = self._qpos
         x_surface = None
-        sx = self.world.surface_x()
+        sx = self._surface_x
         if sx is not None:
-            front = d.site_xpos[self._pad_sites[0]]
-            x_surface = float(front[0] + PAD_RADIUS_M - sx)
+            x_surface = float(self._site_xpos[self._pad_sites[0], 0] + PAD_RADIUS_M - sx)
+        w, x, y, z = qpos[3:7].tolist()
+        sd = self._sensordata
+        a, g = self._s_acc, self._s_gyro
+        qvel = self._qvel
         return Truth(
             t_us=self.t_us,
-            pos=pos,
-            quat=quat,
-            vel=d.qvel[:3].copy(),
-            angvel_body=d.qvel[3:6].copy(),
-            rpy_ned=quat_to_euler(quat_world_flu_to_ned_frd(quat)),
-            touch_n=(float(d.sensordata[self._s_touch[0]]), float(d.sensordata[self._s_touch[1]])),
+            pos=qpos[:3].copy(),
+            quat=qpos[3:7].copy(),
+            vel=qvel[:3].copy(),
+            angvel_body=qvel[3:6].copy(),
+            rpy_ned=quat_to_euler((w, x, -y, -z)),  # quat_world_flu_to_ned_frd: y and z negated
+            touch_n=(float(sd[self._s_touch[0]]), float(sd[self._s_touch[1]])),
             rotor_thrust_n=np.array(self._rotor) * np.array(self.rotor_efficiency),
-            accel_body=d.sensordata[self._s_acc : self._s_acc + 3].copy(),
-            gyro_body=d.sensordata[self._s_gyro : self._s_gyro + 3].copy(),
+            accel_body=sd[a : a + 3].copy(),
+            gyro_body=sd[g : g + 3].copy(),
             x_surface=x_surface,
         )
 

@@ -15,6 +15,7 @@ import shlex
 import signal
 import subprocess
 import time
+from base64 import b64encode
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
@@ -239,6 +240,7 @@ class Runner:
         self.trace.obstacles = [(np.array(o.center), np.array(o.half_size)) for o in scenario.world.obstacles]
         self.log_lines: list[str] = []
         self._decoded: set[str] = set()
+        self._raw_topics: dict[str, str] = {}  # MAVLink message name -> its decoded topic
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
         self._answered_ms = -1
         self._wrong_stamp: tuple[int, str] | None = (
@@ -413,10 +415,11 @@ class Runner:
 
     def record_raw(self, direction: str, data: bytes, msg: Any, error: str = "") -> None:
         """A frame as it crossed a MAVLink link (``msg`` None: bad, ``error`` says why), and decoded."""
-        assert self.rec is not None
+        rec = self.rec
+        assert rec is not None
         t = self.plant.t_us
         name = msg.get_type() if msg is not None else ""
-        self.rec.write_json(
+        rec.write_json(
             topics.MAVLINK_RAW,
             t,
             {
@@ -425,22 +428,25 @@ class Runner:
                 "msg": name,
                 "error": error,
                 "len": len(data),
-                "data": data,
+                "data": b64encode(data).decode("ascii"),  # what the recorder's json_default writes for bytes
             },
         )
         if msg is not None:
-            topic = topics.mavlink_topic(name)
-            if name not in self._decoded:
-                self._decoded.add(name)
-                self.rec.register_json(topic, *topics.mavlink_schema(name))
+            topic = self._raw_topics.get(name)
+            if topic is None:
+                topic = self._raw_topics[name] = topics.mavlink_topic(name)
+                if name not in self._decoded:
+                    self._decoded.add(name)
+                    rec.register_json(topic, *topics.mavlink_schema(name))
             # msg.to_dict() without its per-field format_attr calls: same keys, order and values
             md = msg.__dict__
             d = {a: md[a] for a in msg._fieldnames}
-            for k, v in d.items():
+            for k in _text_fields(type(msg), msg._fieldnames):
+                v = d[k]
                 if type(v) is bytes:
                     d[k] = v.decode(errors="backslashreplace").rstrip("\x00")
             d["direction"] = direction
-            self.rec.write_json(topic, t, d)
+            rec.write_json(topic, t, d)
 
     def send(self, msg: Any) -> None:
         """Send a MAVLink message to the controller (through the byte-level faults) and record it."""
@@ -1172,6 +1178,23 @@ class Runner:
         if log_path.exists():
             rec.add_attachment("controller.log", "text/plain", log_path.read_bytes()[-200_000:], t)
         return rec.close()
+
+
+_TEXT_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _text_fields(cls: type, fieldnames: list[str]) -> tuple[str, ...]:
+    """The fields of a MAVLink message class that can hold bytes (char and uint8 arrays); every field
+    when the class does not say its types."""
+    got = _TEXT_FIELDS.get(cls)
+    if got is None:
+        types = getattr(cls, "fieldtypes", None)
+        if types is None or len(types) != len(fieldnames):
+            return tuple(fieldnames)
+        got = _TEXT_FIELDS[cls] = tuple(
+            n for n, ty in zip(fieldnames, types, strict=True) if ty in ("char", "uint8_t", "int8_t")
+        )
+    return got
 
 
 def _failsafe_event(t_us: int, payload: dict[str, Any]) -> dict[str, Any]:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.links.channels import CHANNELS, SensorFrame
-from hil.links.frames import euler_to_quat, flu_to_frd, quat_to_euler, quat_world_flu_to_ned_frd, world_to_ned
+from hil.links.frames import euler_to_quat
 from hil.plant import Truth
 
 
@@ -48,7 +48,7 @@ class SensorSuite:
     def __init__(self, rng: np.random.Generator, noise: SensorNoise, rates: SensorRates) -> None:
         self.rng = rng
         self.noise = noise
-        self._buf = np.empty(0)
+        self._buf: list[float] = []
         self._i = 0
         self.periods = {
             "attitude": period_us(rates.attitude_hz),
@@ -57,37 +57,60 @@ class SensorSuite:
             "tactile": period_us(rates.tactile_hz),
         }
 
-    def _normal(self, sigma: float, k: int) -> np.ndarray:
-        """``k`` draws of N(0, sigma^2); drawn from the seeded generator in blocks (same sequence, cheaper)."""
-        if self._i + k > self._buf.size:
-            self._buf = self.rng.standard_normal(8192)
-            self._i = 0
-        out = self._buf[self._i : self._i + k] * sigma
-        self._i += k
-        return out
+    def _draw(self, k: int) -> list[float]:
+        """``k`` standard normal draws from the seeded generator, drawn in blocks of 8192 (same sequence,
+        cheaper); the caller scales them by its sigma."""
+        i = self._i
+        if i + k > len(self._buf):
+            self._buf = self.rng.standard_normal(8192).tolist()
+            i = 0
+        self._i = i + k
+        return self._buf[i : i + k]
 
     def due(self, t_us: int) -> list[str]:
         """Channels whose sample is due at ``t_us``."""
         return [c for c in CHANNELS if t_us % self.periods[c] == 0]
 
     def sample(self, channel: str, truth: Truth) -> SensorFrame:
-        """A noisy sample of ``channel`` from ``truth``."""
+        """A noisy sample of ``channel`` from ``truth``.
+
+        Computed on Python floats, element by element as the numpy expressions it replaces (truth + draw
+        * sigma; FLU -> FRD and world -> NED negate y and z): the same doubles, a few microseconds less.
+        """
         n = self.noise
-        q = quat_world_flu_to_ned_frd(truth.quat)
         if channel == "attitude":
-            rpy = np.array(quat_to_euler(q)) + self._normal(n.attitude_rad, 3)
-            rates = flu_to_frd(truth.gyro_body) + self._normal(n.gyro_rad_s, 3)
-            return SensorFrame(channel, truth.t_us, {"q": euler_to_quat(*rpy), "rates": rates})
+            r0, r1, r2 = truth.rpy_ned  # quat_to_euler(quat_world_flu_to_ned_frd(truth.quat))
+            a = n.attitude_rad
+            e0, e1, e2 = self._draw(3)
+            gx, gy, gz = truth.gyro_body.tolist()
+            g = n.gyro_rad_s
+            h0, h1, h2 = self._draw(3)
+            q = euler_to_quat(r0 + e0 * a, r1 + e1 * a, r2 + e2 * a)
+            rates = np.array((gx + h0 * g, -gy + h1 * g, -gz + h2 * g))
+            return SensorFrame(channel, truth.t_us, {"q": q, "rates": rates})
         if channel == "imu":
-            acc = flu_to_frd(truth.accel_body) + self._normal(n.accel_m_s2, 3)
-            gyro = flu_to_frd(truth.gyro_body) + self._normal(n.gyro_rad_s, 3)
+            ax, ay, az = truth.accel_body.tolist()
+            s = n.accel_m_s2
+            e0, e1, e2 = self._draw(3)
+            gx, gy, gz = truth.gyro_body.tolist()
+            g = n.gyro_rad_s
+            h0, h1, h2 = self._draw(3)
+            acc = np.array((ax + e0 * s, -ay + e1 * s, -az + e2 * s))
+            gyro = np.array((gx + h0 * g, -gy + h1 * g, -gz + h2 * g))
             return SensorFrame(channel, truth.t_us, {"acc": acc, "gyro": gyro})
         if channel == "mocap":
-            pos = world_to_ned(truth.pos) + self._normal(n.mocap_pos_m, 3)
-            rpy = np.array(quat_to_euler(q)) + self._normal(n.mocap_att_rad, 3)
-            return SensorFrame(channel, truth.t_us, {"pos": pos, "q": euler_to_quat(*rpy)})
+            px, py, pz = truth.pos.tolist()
+            s = n.mocap_pos_m
+            e0, e1, e2 = self._draw(3)
+            r0, r1, r2 = truth.rpy_ned
+            a = n.mocap_att_rad
+            h0, h1, h2 = self._draw(3)
+            pos = np.array((px + e0 * s, -py + e1 * s, -pz + e2 * s))
+            q = euler_to_quat(r0 + h0 * a, r1 + h1 * a, r2 + h2 * a)
+            return SensorFrame(channel, truth.t_us, {"pos": pos, "q": q})
         if channel == "tactile":
-            tn = self._normal(n.tactile_n, 2)
+            s = n.tactile_n
+            tn = [e * s for e in self._draw(2)]
             noisy = [f + e if f > 0 else 0.0 for f, e in zip(truth.touch_n, tn, strict=True)]
             force = np.maximum(np.array(noisy), 0.0)
             return SensorFrame(channel, truth.t_us, {"front": force[0:1], "back": force[1:2]})
