@@ -108,6 +108,30 @@ def _f32(v: float) -> float:
     return v if -_FLOAT32_MAX <= v <= _FLOAT32_MAX or not math.isfinite(v) else math.copysign(math.inf, v)
 
 
+#: message type -> (field, limit) of every checked field, flattened for the common case (all in range)
+_LIMITS: dict[str, tuple[tuple[str, float], ...]] = {
+    kind: tuple((name, lim.limit) for lim in lims for name in lim.fields)
+    for kind, lims in contract.SENSOR_LIMITS.items()
+}
+_FORCE_SET = mavlink2.POSITION_TARGET_TYPEMASK_FORCE_SET
+
+
+def _within_limits(msg: Any, kind: str) -> bool:
+    """True when every checked field of ``msg`` is finite and within its limit (one chained comparison
+    per value: NaN and inf fail it); False sends :meth:`Runtime.valid` to its field-by-field checks."""
+    for name, limit in _LIMITS.get(kind, ()):
+        if name == "afx" and not msg.type_mask & _FORCE_SET:
+            continue
+        raw = getattr(msg, name)
+        if type(raw) is list:
+            for v in raw:
+                if not -limit <= v <= limit:
+                    return False
+        elif not -limit <= raw <= limit:
+            return False
+    return True
+
+
 @dataclass
 class Rejections:
     """Sensor frames the runtime refused, by cause (the sum is the ``rejected_frames`` internal)."""
@@ -161,7 +185,11 @@ class Runtime:
     def valid(self, msg: Any) -> bool:
         """Whether a sensor or reference frame may reach the estimator; counts and logs when not."""
         kind = msg.get_type()
-        for lim in contract.SENSOR_LIMITS.get(kind, ()):
+        try:
+            within = _within_limits(msg, kind)
+        except TypeError:  # a field of the wrong type: the checks below say which (or raise, "malformed")
+            within = False
+        for lim in () if within else contract.SENSOR_LIMITS.get(kind, ()):
             for name in lim.fields:
                 if name == "afx" and not msg.type_mask & mavlink2.POSITION_TARGET_TYPEMASK_FORCE_SET:
                     continue

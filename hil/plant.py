@@ -206,7 +206,9 @@ class Plant:
         self._body = body.id
         self._pad_sites = (m.site("pad_front").id, m.site("pad_back").id)
         self._pen_site = m.site("pen_tip").id
-        self._bound_sites = [m.site(n).id for n in ("rotor0", "rotor1", "rotor2", "rotor3", "pad_front")]
+        self._bound_sites = np.array(
+            [m.site(n).id for n in ("rotor0", "rotor1", "rotor2", "rotor3", "pad_front")]
+        )
         self._s_touch = (m.sensor("touch_front").adr[0], m.sensor("touch_back").adr[0])
         self._s_acc = m.sensor("accel").adr[0]
         self._s_gyro = m.sensor("gyro").adr[0]
@@ -383,8 +385,10 @@ class Plant:
 
     def vehicle_points(self) -> np.ndarray:
         """World positions (m) of the points that bound the vehicle: CoG, rotor centres, pads (6 x 3)."""
-        d = self.data
-        return np.vstack([d.qpos[:3], d.site_xpos[self._bound_sites]])
+        out = np.empty((6, 3))
+        out[0] = self._qpos[:3]
+        out[1:] = self._site_xpos[self._bound_sites]
+        return out
 
     def truth(self) -> Truth:
         """The true state now."""

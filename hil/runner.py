@@ -571,8 +571,8 @@ class Runner:
         self.trace.ref_force.append(math.nan if ref.force_n is None else ref.force_n)
         # Built through constructor keywords (one call per message, same fields, same bytes).
         ns = t * 1000
-        px, py, pz = (float(v) for v in tr.pos)
-        qw, qx, qy, qz = (float(v) for v in tr.quat)
+        px, py, pz = tr.pos.tolist()
+        qw, qx, qy, qz = tr.quat.tolist()
         stamp = Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
         position = Vector3(x=px, y=py, z=pz)
         orientation = Quaternion(w=qw, x=qx, y=qy, z=qz)

@@ -45,7 +45,7 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 class _FastSpec:
     """How to turn the payload of one message id into the arguments of its pymavlink class."""
 
-    __slots__ = ("cls", "crc_extra", "size", "unpack", "fields", "slices", "strings", "template")
+    __slots__ = ("cls", "crc_extra", "size", "unpack", "fields", "slices", "strings", "template", "build")
 
     def __init__(self, cls: Any) -> None:
         self.cls = cls
@@ -69,6 +69,19 @@ class _FastSpec:
         probe._instance_field = cls.instance_field
         probe._instance_offset = cls.instance_offset
         self.template = dict(probe.__dict__)
+        self.build = None if self.strings else self._builder()
+
+    def _builder(self) -> Any:
+        """A function (unpacked payload tuple) -> the message's ``__dict__``: the template's keys, then each
+        field in order (an array field as a list), as the generic loop in :func:`_fast_decode` makes it."""
+        parts = []
+        for name, (tip, k) in zip(self.fields, self.slices, strict=True):
+            value = f"t[{tip}]" if k == 0 else "[" + ", ".join(f"t[{tip + j}]" for j in range(k)) + "]"
+            parts.append(f"d[{name!r}] = {value}")
+        body = "\n    ".join(["d = _tmpl.copy()", *parts, "return d"])
+        scope: dict[str, Any] = {"_tmpl": self.template}
+        exec(f"def build(t):\n    {body}\n", scope)  # noqa: S102 - generated from pymavlink's tables
+        return scope["build"]
 
 
 _FAST = {cls.id: _FastSpec(cls) for cls in _FAST_TYPES} if _crc16 is not None else {}
@@ -122,16 +135,16 @@ def _fast_decode(data: bytes) -> list[Any] | None:
         if mlen < spec.size:
             payload += bytes(spec.size - mlen)
         t = spec.unpack(payload)
-        args: list[Any] = [t[tip] if k == 0 else list(t[tip : tip + k]) for tip, k in spec.slices]
-        if spec.strings:
+        build = spec.build
+        if build is None:
             # char fields: the class's own initialiser (it keeps the raw bytes and decodes the text)
+            args: list[Any] = [t[tip] if k == 0 else list(t[tip : tip + k]) for tip, k in spec.slices]
             for j in spec.strings:
                 args[j] = args[j].rstrip(b"\x00")
             m = spec.cls(*args)
             d = m.__dict__
         else:
-            d = dict(spec.template)
-            d.update(zip(spec.fields, args, strict=True))
+            d = build(t)
             m = spec.cls.__new__(spec.cls)
             m.__dict__ = d
         msgbuf = bytearray(data[i:end])
