@@ -100,3 +100,19 @@ def test_touch_sensor_reads_the_push() -> None:
     # Pushing with pitch -0.075 rad: F_x ~= m g tan(theta) ~= 0.48 N.
     assert 0.35 < front < 0.65 and back == 0.0
     assert p.contact_wrench()[0] < -0.3  # the wall pushes back along -x
+
+
+def test_steps_run_back_to_back_give_the_same_trajectory_bit_for_bit() -> None:
+    """Plant.advance(n) (what the runner calls between events) is n single steps, also in contact."""
+    one, many = (Plant(World(wall=Wall(x_m=1.2)), VehicleParams()) for _ in range(2))
+    for p in (one, many):
+        p.reset(np.array([0.8, 0.0, 1.0]))
+        p.set_command(0.0, -0.15, 0.0, HOVER / math.cos(0.15))  # nose down: towards the wall, into it
+    for n in (1, 3, 7, 20, 169, 800):
+        for _ in range(n):
+            one.step()
+        assert many.advance(n) == n
+        assert one.t_us == many.t_us
+        assert np.array_equal(one.data.qpos, many.data.qpos) and np.array_equal(one.data.qvel, many.data.qvel)
+        assert one._rotor == many._rotor
+    assert max(one.truth().touch_n) > 0.0  # the comparison covered contact with the wall

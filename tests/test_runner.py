@@ -93,6 +93,41 @@ def test_same_seed_same_truth_other_seed_differs(tmp_path: Path, short_hover: Pa
     assert outs[0] != outs[2]
 
 
+def test_quiet_steps_back_to_back_record_what_single_steps_record(tmp_path: Path) -> None:
+    """The loop runs the physics steps between events back to back (Plant.advance); a step hook that
+    does nothing forces one step at a time. Both record the same truth, frames and setpoints, byte for
+    byte (wall-clock fields aside: the tick's wall stamp, the law's solve time, the log)."""
+    from hil.record.reader import load
+    from hil.scenario import parse_scenario
+
+    sc = parse_scenario({"name": "hover1", "duration_s": 1, "mission": {"hover": {}}, "gcs": {"port": None}})
+    runs = []
+    for per_step in (False, True):
+        runner = Runner(sc, tmp_path / f"r{int(per_step)}")
+        if per_step:
+            runner.step_hooks.append(lambda _r: None)
+        grouped = []
+        advance = runner.plant.advance
+        runner.plant.advance = lambda n, advance=advance, grouped=grouped: (grouped.append(n), advance(n))[1]  # type: ignore[method-assign]
+        res = runner.run()
+        assert res.verdict.passed, res.verdict.reason
+        assert (max(grouped) > 1) is not per_step and sum(grouped) == 1000
+        runs.append(load(res.recording))
+    a, b = runs
+    assert set(a.topics) == set(b.topics)
+    wall = {
+        "/bus/mavlink/SYSTEM_TIME",
+        "/bus/mavlink/DEBUG_FLOAT_ARRAY",
+        "/bus/mavlink/raw",
+        "/ctrl/internal",
+        "/log",
+    }
+    for name in sorted(set(a.topics) - wall):
+        assert a.topics[name].t_us == b.topics[name].t_us, name
+        assert a.topics[name].data == b.topics[name].data, name
+    assert len(a.topics["/sim/truth/state"].data) == 100
+
+
 def test_sigkill_then_recover_loses_at_most_about_a_second(tmp_path: Path) -> None:
     sc = write_scenario(tmp_path / "long.yaml", base="dock_wall.yaml", duration_s=60)
     p = subprocess.Popen(
