@@ -9,10 +9,14 @@ its real-time factor is not the one reported.
 The machine reference times a fixed pure-Python loop and a fixed MuJoCo workload (the harness's own
 model, physics steps with no controller) in the same process, so figures from two machines (or one
 machine under two loads) can be compared: divide by the reference.
+
+Each run also reports the CPU seconds of the harness, the controller and the recorder's writer during the
+loop (``loop_cpu_s``; Linux), which a loaded machine distorts far less than wall time.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import statistics
 import time
@@ -30,7 +34,7 @@ __all__ = ["STAGES", "StageTimer", "bench_run", "machine_reference", "process_ag
 #: Stage -> (module, class or None for a module function, attribute) of the functions timed for it.
 #: A target that does not exist (the code moved) is listed under ``unmeasured`` instead of failing.
 STAGES: dict[str, list[tuple[str, str | None, str]]] = {
-    "physics": [("hil.plant", "Plant", "step"), ("hil.plant", "Plant", "truth"), ("hil.plant", "Plant", "set_command")],
+    "physics": [("hil.plant", "Plant", n) for n in ("step", "advance", "truth", "set_command")],
     "sensors": [("hil.sensors", "SensorSuite", "due"), ("hil.sensors", "SensorSuite", "sample")],
     "faults": [("faults.engine", "FaultEngine", n) for n in ("step", "frame", "link_bytes", "wait", "rx")],
     "encode": [("hil.links.mavlink", "MavlinkCodec", "pack")]
@@ -156,12 +160,55 @@ def machine_reference(repeats: int = 3) -> dict[str, float]:
     }
 
 
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc; NaN elsewhere or once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+@contextmanager
+def _loop_cpu(into: dict[str, float]) -> Iterator[None]:
+    """Fill ``into`` with the CPU seconds each process spent during the runner's loop: the harness (this
+    process, its recorder thread included), the controller and the recorder's writer process. On a
+    loaded machine these say more than wall time: the loop's wall is roughly the larger of the harness's
+    and the controller's CPU time plus the waits between them."""
+    from hil.runner import Runner
+
+    orig = Runner.__dict__["_loop"]
+
+    def measured(self: Any, *args: Any, **kwargs: Any) -> Any:
+        pids = {
+            "controller": self.proc.pid if self.proc is not None else -1,
+            "recorder": self.rec._proc.pid if self.rec is not None else -1,  # noqa: SLF001
+        }
+        t0 = {k: _proc_cpu_s(p) for k, p in pids.items()}
+        h0 = time.process_time()
+        try:
+            return orig(self, *args, **kwargs)
+        finally:
+            into["harness"] = time.process_time() - h0
+            for k, p in pids.items():
+                into[k] = _proc_cpu_s(p) - t0[k]
+
+    Runner._loop = measured  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        Runner._loop = orig  # type: ignore[method-assign]
+
+
 def _one(scenario_path: Path, out: Path, seed: int | None, controller: str | None) -> dict[str, Any]:
     from hil.runner import run
     from hil.scenario import load_scenario
 
     sc = load_scenario(scenario_path)
-    res = run(sc, out, seed=seed, controller=controller, scenario_path=scenario_path)
+    cpu: dict[str, float] = {}
+    with _loop_cpu(cpu):
+        res = run(sc, out, seed=seed, controller=controller, scenario_path=scenario_path)
     return {
         "passed": res.verdict.passed,
         "reason": res.verdict.reason,
@@ -174,6 +221,7 @@ def _one(scenario_path: Path, out: Path, seed: int | None, controller: str | Non
         "startup_first_tick_s": res.startup_first_tick_s,
         "ticks": int(round(res.sim_time_s * sc.rates.control_hz)),
         "steps": int(round(res.sim_time_s * sc.rates.physics_hz)),
+        "loop_cpu_s": cpu,
     }
 
 
@@ -204,6 +252,12 @@ def bench_run(
         "sim_time_s": runs[0]["sim_time_s"],
         "loop_realtime_factor_median": statistics.median(r["realtime_factor"] for r in runs),
         "command_realtime_factor_median": statistics.median(r["command_realtime_factor"] for r in runs),
+        # CPU seconds per simulated second spent in the loop, per process (median over the runs)
+        "loop_cpu_per_sim_s_median": {
+            k: statistics.median(r["loop_cpu_s"][k] / r["sim_time_s"] for r in runs)
+            for k in ("harness", "controller", "recorder")
+            if all(k in r["loop_cpu_s"] and r["sim_time_s"] > 0 for r in runs)
+        },
         "harness_import_s": first_age,
         # the first run's: from this process's start (the `hil` command) to the controller's first
         # HEARTBEAT and to the first tick (later repeats reuse the imports)

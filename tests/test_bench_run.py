@@ -39,7 +39,12 @@ def test_bench_run_json_splits_the_loop_by_stage(tmp_path: Path) -> None:
     # exclusive times: the stages and "other" add up to the loop's wall time
     total = sum(split["ms_per_tick"].values()) * split["ticks"] / 1e3
     assert total == pytest.approx(split["loop_wall_s"], rel=0.02)
-    assert split["calls"]["physics"] >= 1000  # at least one Plant.step per physics step
+    # quiet steps run back to back (Plant.advance): a physics call per event, not per step
+    assert 50 <= split["calls"]["physics"] < 1000
+    cpu = res["runs"][0]["loop_cpu_s"]
+    assert set(cpu) == {"harness", "controller", "recorder"}
+    assert cpu["harness"] > 0 and cpu["controller"] > 0 and cpu["recorder"] >= 0
+    assert res["loop_cpu_per_sim_s_median"]["harness"] == pytest.approx(cpu["harness"])  # 1 run of 1 s
     ref = res["machine_reference"]
     assert ref["python_loop_s"] > 0 and ref["mujoco_5000_steps_s"] > 0 and ref["cpus"] >= 1
     assert res["loop_realtime_factor_median"] > 0 and res["command_realtime_factor_median"] > 0
