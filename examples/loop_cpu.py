@@ -9,6 +9,8 @@ controller and the recorder's writer process spent during the runner's loop, div
 Unlike wall time, these barely depend on what else the machine runs, so two trees can be compared on a
 busy machine (take the runs interleaved). ``hil bench run --json`` reports the same figures
 (``loop_cpu_per_sim_s_median``); this script exists to measure a tree that predates them. Linux only.
+Run it from a directory outside any checkout: the controller process is started with ``python -m``, which
+puts the working directory ahead of ``PYTHONPATH``.
 """
 
 from __future__ import annotations
