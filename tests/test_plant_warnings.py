@@ -50,3 +50,15 @@ def test_unstable_run_ends_with_that_verdict_and_a_log_line(tmp_path: Path) -> N
     logs = [(m.level, m.message) for _, m in read_proto(res.recording, "/log", Log)]
     assert (Log.ERROR, res.verdict.reason) in logs
     assert read_json(res.recording, "/test/verdict")[-1][1]["reason"] == res.verdict.reason
+
+
+def test_steps_run_back_to_back_stop_at_the_reset() -> None:
+    """Plant.advance(n) (the runner's quiet steps) stops right after the step MuJoCo reset, so the
+    warning names the same time as with single steps."""
+    p = Plant(World(), VehicleParams(), 1000)
+    p.reset(np.array([0.5, 0.0, 1.0]))
+    assert p.advance(50) == 50 and p.new_warning() is None
+    p.data.qpos[2] = -1e9
+    assert p.advance(100) == 1
+    msg = p.new_warning()
+    assert msg is not None and msg.startswith("simulation unstable at t=0.051 s: MuJoCo mjWARN_BADQACC")
