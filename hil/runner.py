@@ -910,6 +910,7 @@ class Runner:
             for hook in self.step_hooks:
                 hook(self)
             due = self.sensors.due(t)
+            tick_flush = self.px4 is None and t % self.ctrl_period_us == 0  # the tick flushes below
             truth = plant.truth() if due or t % self.truth_period_us == 0 else None
             if t % self.truth_period_us == 0:
                 assert truth is not None
@@ -919,8 +920,10 @@ class Runner:
                 for ch in due:
                     self._publish(self.sensors.sample(ch, truth))
                 # Out every FLUSH_PERIOD_US, so the controller digests frames while the plant computes
-                # up to the tick (one datagram per sensor step cost more in sendto than it saved).
-                if t % FLUSH_PERIOD_US == 0 or not self.lockstep:
+                # up to the tick (one datagram per sensor step cost more in sendto than it saved). At a
+                # lockstep tick they go with the reference and the tick marker, in the tick's datagram:
+                # same frames, same order, one wake-up of the controller instead of two.
+                if not self.lockstep or (t % FLUSH_PERIOD_US == 0 and not tick_flush):
                     self.link.flush()
             # In the px4-offboard profile PX4's heartbeat, telemetry and answers come from _px4_step.
             if self.px4 is None and t % 1_000_000 == 0:
