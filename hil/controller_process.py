@@ -273,10 +273,10 @@ def prestart(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = recording_path(out_dir, sc.name, sc.seed if seed is None else seed)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    from hil.links.udp import bound_socket
+
+    sock = bound_socket(("127.0.0.1", 0), pin=True)  # as the plant's link would bind it (hil.links.udp)
     try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-        sock.bind(("127.0.0.1", 0))
         url = f"udp:127.0.0.1:{sock.getsockname()[1]}"
         cfg_path = path.with_suffix(".controller.json")
         argv = controller_command(spec, url, cfg_path, model)
