@@ -50,7 +50,7 @@ from controllers.hybrid.mpc import (
 )
 from controllers.hybrid.mpqp import MPQP, CriticalRegion, solve_mpqp
 from controllers.hybrid.parametric import RawQP, RefLayout, raw_qp
-from controllers.hybrid.search_tree import SearchTrees, build_search_trees
+from controllers.hybrid.search_tree import LeafFilters, SearchTrees, build_search_trees
 from controllers.model import VehicleModel
 
 SUBSYSTEMS = ("lon", "lat", "alt")
@@ -354,6 +354,7 @@ class Table:
     R_p: float
     complete: np.ndarray | None = None  # per partition: exploration finished (no hole found)
     trees: SearchTrees | None = None  # one search tree per partition (built with the table)
+    filters: LeafFilters | None = None  # the trees' interval filters (tables.py's filter file)
     _kernel: KernelTable | None = None
     last_hits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
@@ -385,6 +386,7 @@ class Table:
         """The partitions' search trees (built here when the table has none)."""
         if self.trees is None:
             self.trees = build_search_trees(self.Hc, self.Kc, self.ptr, self.part, workers=workers)
+            self.filters = None  # they belong to the trees they were computed for
             self._kernel = None
         return self.trees
 
@@ -394,7 +396,7 @@ class Table:
             self._kernel = pack(
                 self.Zv, self.T, self.v_c, self.Hc, self.Kc, self.ptr, self.FU[:, 0], self.GU[:, 0],
                 self.Qz, self.fz, self.gz, self.part, self.Y, self.y, self.y0, self.seq_index, self.index(),
-                self.u_max, self.R_p, (INSIDE_TOL, TIE_TOL, MANIFOLD_TOL),
+                self.filters, self.u_max, self.R_p, (INSIDE_TOL, TIE_TOL, MANIFOLD_TOL),
             )  # fmt: skip
         return self._kernel
 
@@ -668,6 +670,14 @@ class ExplicitMPC:
         for m, t in tables.items():
             for j, si in enumerate(t.seq_index):
                 self._parts[(m, int(si))] = j
+        # per table and partition, its regions' id range [lo, hi)
+        self._ranges = {
+            m: [
+                (int(np.searchsorted(t.part, j)), int(np.searchsorted(t.part, j, side="right")))
+                for j in range(t.seq_index.size)
+            ]
+            for m, t in tables.items()
+        }
 
     def law(
         self, x0: np.ndarray, mode: Mode, ref: MPCReference, sequence_index: int | None = None
@@ -701,9 +711,15 @@ class ExplicitMPC:
         open_parts = self._open[mode]
         if open_parts:
             # a truncated partition (build time cap) without a region here may still hold the optimum:
-            # solve that one sequence online and compare full costs (same selection as HybridMPC.solve)
-            held = set(t.part[t.last_hits].tolist())
-            missing = [p for p in open_parts if p not in held and part in (-1, p)]
+            # solve that one sequence online and compare full costs (same selection as HybridMPC.solve);
+            # partitions are contiguous id ranges, so a hit h is in p when lo_p <= h < hi_p
+            hits = t.last_hits.tolist()
+            ranges = self._ranges[mode]
+            missing = [
+                p
+                for p in open_parts
+                if part in (-1, p) and not any(ranges[p][0] <= h < ranges[p][1] for h in hits)
+            ]
             if missing:
                 self.n_partial_online += 1
                 zeta, theta = t.parameters(x0, ref)  # type: ignore[misc]  # on the manifold (checked above)
@@ -719,7 +735,8 @@ class ExplicitMPC:
                         best_J, best_u, ok, r, si_online = cost, _clip(float(U[0]), t.u_max), True, -1, si_j
                 if r == -1 and ok:
                     return best_u, True, si_online, -1
-        si = int(t.seq_index[t.part[r]]) if ok else -1
+        if self.method == "sequential":
+            si = int(t.seq_index[t.part[r]]) if ok else -1
         return u, ok, si, r
 
     def solve(
