@@ -1,6 +1,6 @@
 """Compare two ``hil run DIR --result-json`` files seed for seed: every verdict and measured value.
 
-    python .ci/compare_results.py main.json branch.json
+    python examples/compare_results.py main.json branch.json
 
 Exit 0 when every lockstep scenario has the same exit code, verdict, reason, sim time and checks (name,
 measured, bound, passed, evaluated, unit: exactly, as JSON numbers), 1 otherwise with one line per
