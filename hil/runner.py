@@ -16,6 +16,7 @@ import shlex
 import signal
 import subprocess
 import time
+from base64 import b64encode
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
@@ -38,6 +39,7 @@ from hil.can_bridge import CanBridge
 from hil.checks import CheckResult, Trace, Verdict, evaluate, verdict
 from hil.clock import Clock
 from hil.excitation import ExcitationHook
+from hil.gcs import POLL_PERIOD_US as GCS_POLL_PERIOD_US
 from hil.gcs import GroundStation
 from hil.links import protocol
 from hil.links.frames import world_to_ned
@@ -49,6 +51,7 @@ from hil.links.udp import MavlinkEndpoint, Received, is_loopback
 from hil.mission import Mission
 from hil.plant import (
     CONTACT_OFFSET_M,
+    WARNING_CHECK_US,
     AttitudeLoop,
     Obstacle,
     PipeWall,
@@ -241,6 +244,7 @@ class Runner:
         self.trace.obstacles = [(np.array(o.center), np.array(o.half_size)) for o in scenario.world.obstacles]
         self.log_lines: list[str] = []
         self._decoded: set[str] = set()
+        self._raw_topics: dict[str, str] = {}  # MAVLink message name -> its decoded topic
         self._pending: list[tuple[int, protocol.AttitudeSetpoint]] = []
         self._answered_ms = -1
         self._wrong_stamp: tuple[int, str] | None = (
@@ -415,10 +419,11 @@ class Runner:
 
     def record_raw(self, direction: str, data: bytes, msg: Any, error: str = "") -> None:
         """A frame as it crossed a MAVLink link (``msg`` None: bad, ``error`` says why), and decoded."""
-        assert self.rec is not None
+        rec = self.rec
+        assert rec is not None
         t = self.plant.t_us
         name = msg.get_type() if msg is not None else ""
-        self.rec.write_json(
+        rec.write_json(
             topics.MAVLINK_RAW,
             t,
             {
@@ -427,22 +432,25 @@ class Runner:
                 "msg": name,
                 "error": error,
                 "len": len(data),
-                "data": data,
+                "data": b64encode(data).decode("ascii"),  # what the recorder's json_default writes for bytes
             },
         )
         if msg is not None:
-            topic = topics.mavlink_topic(name)
-            if name not in self._decoded:
-                self._decoded.add(name)
-                self.rec.register_json(topic, *topics.mavlink_schema(name))
+            topic = self._raw_topics.get(name)
+            if topic is None:
+                topic = self._raw_topics[name] = topics.mavlink_topic(name)
+                if name not in self._decoded:
+                    self._decoded.add(name)
+                    rec.register_json(topic, *topics.mavlink_schema(name))
             # msg.to_dict() without its per-field format_attr calls: same keys, order and values
             md = msg.__dict__
             d = {a: md[a] for a in msg._fieldnames}
-            for k, v in d.items():
+            for k in _text_fields(type(msg), msg._fieldnames):
+                v = d[k]
                 if type(v) is bytes:
                     d[k] = v.decode(errors="backslashreplace").rstrip("\x00")
             d["direction"] = direction
-            self.rec.write_json(topic, t, d)
+            rec.write_json(topic, t, d)
 
     def send(self, msg: Any) -> None:
         """Send a MAVLink message to the controller (through the byte-level faults) and record it."""
@@ -567,8 +575,8 @@ class Runner:
         self.trace.ref_force.append(math.nan if ref.force_n is None else ref.force_n)
         # Built through constructor keywords (one call per message, same fields, same bytes).
         ns = t * 1000
-        px, py, pz = (float(v) for v in tr.pos)
-        qw, qx, qy, qz = (float(v) for v in tr.quat)
+        px, py, pz = tr.pos.tolist()
+        qw, qx, qy, qz = tr.quat.tolist()
         stamp = Timestamp(seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
         position = Vector3(x=px, y=py, z=pz)
         orientation = Quaternion(w=qw, x=qx, y=qy, z=qz)
@@ -910,6 +918,7 @@ class Runner:
         assert self.link is not None
         plant = self.plant
         next_progress = 0
+        periods = self._event_periods()
         while plant.t_us < end_us:
             t = plant.t_us
             clock.t_us = t
@@ -925,6 +934,7 @@ class Runner:
             for hook in self.step_hooks:
                 hook(self)
             due = self.sensors.due(t)
+            tick_flush = self.px4 is None and t % self.ctrl_period_us == 0  # the tick flushes below
             truth = plant.truth() if due or t % self.truth_period_us == 0 else None
             if t % self.truth_period_us == 0:
                 assert truth is not None
@@ -934,8 +944,10 @@ class Runner:
                 for ch in due:
                     self._publish(self.sensors.sample(ch, truth))
                 # Out every FLUSH_PERIOD_US, so the controller digests frames while the plant computes
-                # up to the tick (one datagram per sensor step cost more in sendto than it saved).
-                if t % FLUSH_PERIOD_US == 0 or not self.lockstep:
+                # up to the tick (one datagram per sensor step cost more in sendto than it saved). At a
+                # lockstep tick they go with the reference and the tick marker, in the tick's datagram:
+                # same frames, same order, one wake-up of the controller instead of two.
+                if not self.lockstep or (t % FLUSH_PERIOD_US == 0 and not tick_flush):
                     self.link.flush()
             # In the px4-offboard profile PX4's heartbeat, telemetry and answers come from _px4_step.
             if self.px4 is None and t % 1_000_000 == 0:
@@ -989,16 +1001,71 @@ class Runner:
                 self._handle(self.link.poll(0.0), -1)
                 if self.link.refused_new:
                     self._log_refused()
-            plant.step()
+            # Steps with nothing due run back to back (no tick, frame, truth, setpoint, hook or check falls
+            # on them): the same steps, in the same order, without the per-step bookkeeping above.
+            n = self._quiet_steps(t, end_us, next_progress, periods) if self._batchable() else 1
+            if n == 1:
+                plant.step()
+            else:
+                plant.advance(n)
             unstable = plant.new_warning()
             if unstable:  # MuJoCo reset or overflowed: the rest of the run would measure nothing real
                 self.log("error", unstable)
                 return unstable
-            clock.advance()
+            if n == 1:
+                clock.advance()
+            else:
+                clock.t_us = plant.t_us  # lockstep only: advance() would add dt and never sleep
             if self.on_progress is not None and plant.t_us >= next_progress:
                 next_progress += 250_000
                 self.on_progress(plant.t_us / 1e6, self.sc.duration_s)
         return None
+
+    def _batchable(self) -> bool:
+        """Whether quiet physics steps may run back to back: lockstep on UDP, native profile, and every
+        step hook one with nothing to do between events (no faults, no CAN route, no excitation; the
+        ground station only at its polls). Asked at every event: a fault injected from the ground station
+        makes the fault engine's hook busy from then on."""
+        if not self.lockstep or self.px4 is not None or not isinstance(self.link, MavlinkEndpoint):
+            return False
+        for hook in self.step_hooks:
+            if hook == self.faults.step and not self.faults.slots:
+                continue
+            if hook == self.can.step and self.can.link is None:
+                continue
+            if self.gcs is not None and hook == self.gcs.step and self.gcs.quiet_between_polls():
+                continue  # its polls are events (_event_periods)
+            return False
+        return True
+
+    def _quiet_steps(self, t: int, end_us: int, next_progress: int, periods: tuple[int, ...]) -> int:
+        """Physics steps from ``t`` until the next step at which something is due (>= 1): a control tick,
+        a sensor sample, a truth sample, a HEARTBEAT, a pending setpoint, a warning-counter check, a
+        progress report or the end. Every event of the loop falls on a multiple of its period, so the
+        next one is the next multiple of lcm(period, dt) (a period need not be a multiple of dt)."""
+        dt = self.dt_us
+        nxt = end_us
+        for period in periods:
+            e = (t // period + 1) * period
+            if e < nxt:
+                nxt = e
+        if self._pending:
+            e = self._pending[0][0]
+            if e < nxt:
+                nxt = e
+        if self.on_progress is not None and next_progress < nxt:
+            nxt = next_progress
+        n = -(-(nxt - t) // dt)
+        return n if n > 1 else 1
+
+    def _event_periods(self) -> tuple[int, ...]:
+        """The periods (us) of the loop's events, each as lcm(period, dt): the steps it falls on."""
+        dt = self.dt_us
+        base = {self.ctrl_period_us, self.truth_period_us, WARNING_CHECK_US, 1_000_000}
+        if self.gcs is not None:
+            base.add(GCS_POLL_PERIOD_US)
+        base |= set(self.sensors.periods.values())
+        return tuple(sorted({math.lcm(p, dt) for p in base}))
 
     def _new_tick(self, t: int, clock: Clock) -> None:
         """A control tick starts: write the last one's timing, renew the link's budgets."""
@@ -1169,6 +1236,23 @@ class Runner:
         if log_path.exists():
             rec.add_attachment("controller.log", "text/plain", log_path.read_bytes()[-200_000:], t)
         return rec.close()
+
+
+_TEXT_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _text_fields(cls: type, fieldnames: list[str]) -> tuple[str, ...]:
+    """The fields of a MAVLink message class that can hold bytes (char and uint8 arrays); every field
+    when the class does not say its types."""
+    got = _TEXT_FIELDS.get(cls)
+    if got is None:
+        types = getattr(cls, "fieldtypes", None)
+        if types is None or len(types) != len(fieldnames):
+            return tuple(fieldnames)
+        got = _TEXT_FIELDS[cls] = tuple(
+            n for n, ty in zip(fieldnames, types, strict=True) if ty in ("char", "uint8_t", "int8_t")
+        )
+    return got
 
 
 def _failsafe_event(t_us: int, payload: dict[str, Any]) -> dict[str, Any]:
