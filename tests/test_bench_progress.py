@@ -25,3 +25,6 @@ def test_bench_controller_reports_each_stage_on_stderr() -> None:
     assert lines[0].endswith("feasible states lon") and lines[-1].endswith("explicit law (tables, lookups)")
     figures = json.loads(done.stdout)
     assert figures["n_states"] == 2 and set(figures["solvers"]) == {"daqp", "osqp"}
+    # the compiled kernel alone beside the law, per subsystem, on the same states
+    kernel = figures["explicit"]["explicit"]["kernel"]
+    assert all(kernel[s]["n"] == 2 and "p99_us" in kernel[s] for s in ("lon", "lat", "alt"))
