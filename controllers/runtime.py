@@ -321,6 +321,10 @@ class Runtime:
         self.link.flush()
 
 
+class _Stopped(Exception):
+    """SIGTERM or SIGINT: the run is over (raised by the handler :func:`serve` installs)."""
+
+
 def serve(
     factory: Any,
     *,
@@ -362,10 +366,12 @@ def serve(
     stop = {"flag": False}
 
     def _stop(_s: int, _f: Any) -> None:
-        stop["flag"] = True
+        # Raised, not only flagged: a flag alone waits out the poll's 0.1 s select (PEP 475 retries it),
+        # and the harness waits for this exit at the end of every run.
+        if not stop["flag"]:
+            stop["flag"] = True
+            raise _Stopped
 
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
     parent = os.getppid()
     name = getattr(law, "name", type(law).__name__)
     log.info("controller %s on %s -> %s", name, link.describe(), mavlink_url)
@@ -376,6 +382,8 @@ def serve(
     can_bad_seen = 0
     code = 0
     try:
+        signal.signal(signal.SIGTERM, _stop)
+        signal.signal(signal.SIGINT, _stop)
         while not stop["flag"]:
             now = time.monotonic()
             if os.getppid() != parent:  # the harness is gone (even SIGKILLed): nothing will stop us
@@ -404,6 +412,8 @@ def serve(
             if can_in is not None and can_in.rejected + can_in.link.error_frames > can_bad_seen:
                 can_bad_seen = can_in.rejected + can_in.link.error_frames
                 log.warning("CAN frames rejected or error frames: %s", can_in.stats())
+    except _Stopped:
+        pass
     except LawError as exc:
         log.error("%s", exc, exc_info=exc.__cause__)
         code = contract.EXIT_LAW_ERROR
