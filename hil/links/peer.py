@@ -8,13 +8,14 @@ points at that inode. Elsewhere the check cannot be made and says so (``None``).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 __all__ = ["process_tree", "socket_drops", "socket_inodes", "udp_drops", "udp_port_owned_by"]
 
 
-def _udp_inodes(port: int) -> set[str]:
-    inodes: set[str] = set()
+def _udp_rows() -> Iterator[list[str]]:
+    """The columns of every socket row of /proc/net/udp and udp6 (none where /proc cannot be read)."""
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         try:
             lines = Path(table).read_text().splitlines()[1:]
@@ -22,12 +23,12 @@ def _udp_inodes(port: int) -> set[str]:
             continue
         for line in lines:
             cols = line.split()
-            if len(cols) < 10:
-                continue
-            local = cols[1]
-            if int(local.rsplit(":", 1)[1], 16) == port:
-                inodes.add(cols[9])
-    return inodes
+            if len(cols) >= 13:
+                yield cols
+
+
+def _udp_inodes(port: int) -> set[str]:
+    return {cols[9] for cols in _udp_rows() if int(cols[1].rsplit(":", 1)[1], 16) == port}
 
 
 def process_tree(pid: int) -> set[int]:
@@ -91,34 +92,22 @@ def udp_drops(port: int, remote_port: int | None = None) -> int | None:
         return None
     connected = unconnected = 0
     found = False
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
+    for cols in _udp_rows():
+        if int(cols[1].rsplit(":", 1)[1], 16) != port:
             continue
-        for line in lines:
-            cols = line.split()
-            if len(cols) < 13 or int(cols[1].rsplit(":", 1)[1], 16) != port:
-                continue
-            rport = int(cols[2].rsplit(":", 1)[1], 16)
-            if remote_port is None or rport == 0:
-                unconnected += int(cols[12])
-            elif rport == remote_port:
-                connected += int(cols[12])
-                found = True
+        rport = int(cols[2].rsplit(":", 1)[1], 16)
+        if remote_port is None or rport == 0:
+            unconnected += int(cols[12])
+        elif rport == remote_port:
+            connected += int(cols[12])
+            found = True
     return connected if found else unconnected
 
 
 def socket_drops(inode: int) -> int | None:
     """Datagrams the kernel dropped on the UDP socket with ``inode`` (/proc/net/udp, ``udp6``); None
     when /proc cannot tell or the socket is not there."""
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            cols = line.split()
-            if len(cols) >= 13 and cols[9] == str(inode):
-                return int(cols[12])
+    for cols in _udp_rows():
+        if cols[9] == str(inode):
+            return int(cols[12])
     return None
