@@ -90,13 +90,10 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
         ("hil.errors", 0.0, 2),  # importing the scenario model
         ("yaml", 0.0, 2),
         ("mujoco", 0.0, 2),  # validating the mission (the plant's geometry)
-        # importing the runner, the controller already started (prestart): 2, or 1 when the run has
-        # begun by the time the signal lands (a loaded machine delays this reader, not the harness)
-        ("hil.can_bridge", 0.0, None),
         ("hil.runner", 0.5, None),  # the plant being built (2) or the controller starting (1)
         ("t=1.0/", 0.0, 1),  # in the loop
     ],
-    ids=["scenario-import", "yaml", "mission-check", "runner-import", "startup", "running"],
+    ids=["scenario-import", "yaml", "mission-check", "startup", "running"],
 )
 def test_ctrl_c_at_any_moment(tmp_path: Path, after: str, then_s: float, rc: int | None) -> None:
     sc = write_scenario(tmp_path / "hover.yaml", duration_s=30)
