@@ -104,10 +104,11 @@ class CanBridge:
             "route": sorted(self.routed),
         }
 
-    def close(self) -> None:
-        """Log the counters and fault states to /log, then shut the buses down."""
+    def close(self, log: bool = True) -> None:
+        """Log the counters and fault states to /log (``log``: a recording to log to), then shut the
+        buses down."""
         r = self.runner
-        if self.link is not None:
+        if self.link is not None and log:
             counters = {**self.link.stats(), **self.stats, "echo_pending": sum(self._echo.values())}
             r.log("info", f"can counters: {counters}")
         for bus in (self.link.bus if self.link else None, self.second):

@@ -68,9 +68,21 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``hil``. Ctrl-C prints "interrupted": exit 2 while the command's modules are still
     being imported (nothing has started), 1 once it runs (``hil run`` decides for itself)."""
+    import signal
+
+    from hil.startup import SigintLatch  # first: a Ctrl-C from here on raises startup.Interrupt
+
+    latch = SigintLatch.install()
+    try:
+        return _main(sys.argv[1:] if argv is None else argv)
+    finally:
+        if latch is not None and signal.getsignal(signal.SIGINT) is latch:
+            signal.signal(signal.SIGINT, signal.default_int_handler)  # an in-process caller's own back
+
+
+def _main(rest: list[str]) -> int:
     from hil.errors import InputError
 
-    rest = sys.argv[1:] if argv is None else argv
     try:
         args = build_parser(rest).parse_args(rest)  # --help exits here, before rich is imported
         prepare = getattr(args, "prepare", None)
@@ -80,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return EXIT_INPUT
-    except (KeyboardInterrupt, ImportError) as exc:
+    except (KeyboardInterrupt, Exception) as exc:
         from hil.startup import interrupted
 
         if not interrupted(exc):  # a Ctrl-C inside a C extension's import is an ImportError
@@ -92,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return EXIT_INPUT
-    except (KeyboardInterrupt, ImportError) as exc:
+    except (KeyboardInterrupt, Exception) as exc:
         from hil.startup import interrupted
 
         if not interrupted(exc):

@@ -68,7 +68,7 @@ from hil.record.writer import Recorder
 from hil.scenario import Scenario, ScenarioError
 from hil.scene import record_scene
 from hil.sensors import SensorFrame, SensorNoise, SensorRates, SensorSuite, period_us
-from hil.startup import log_tail, process_age_s
+from hil.startup import Interrupt, log_tail, process_age_s, sigint_seen
 
 FLUSH_PERIOD_US = 10_000  # lockstep: send the queued sensor frames every 10 ms of sim time (and at ticks)
 EXTERNAL = "external"  # --controller external: no process is started, the unit is on the link
@@ -79,8 +79,10 @@ RX_BUDGET_PER_TICK = 4096
 FLOOD_DATAGRAMS = 1000
 
 
-class RunInterrupted(Exception):
-    """SIGINT/SIGTERM arrived during a run; the recording is finished before leaving."""
+class RunInterrupted(BaseException):
+    """SIGINT/SIGTERM arrived during a run; the recording is finished before leaving. A BaseException, as
+    KeyboardInterrupt is: the ``except Exception`` guards of the link's parser and the recorder's
+    encoder must not swallow it."""
 
 
 @dataclass
@@ -259,6 +261,7 @@ class Runner:
         self._runtime = False  # the controller is the shipped runtime (its exit codes are the contract's)
         self.link: MavlinkEndpoint | SerialLink | None = None
         self.rec: Recorder | None = None
+        self._signalled = ""  # the signal (SIGINT, SIGTERM) that interrupted the run, once one has
         # Hooks for the fault layer: each may return a changed frame or None (suppressed).
         self.frame_filters: list[Callable[[SensorFrame], SensorFrame | None]] = []
         self.byte_filters: list[Callable[[str, bytes], bytes | None]] = []
@@ -653,6 +656,8 @@ class Runner:
         spawned = time.monotonic() if self.prestart is None else self.prestart.spawned
         limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
+            if self._signalled:  # its exception swallowed by a library (the link's parser guards)
+                raise RunInterrupted(self._signalled)
             err = self._controller_alive()
             if err:
                 tail = log_tail(log_path)
@@ -691,49 +696,62 @@ class Runner:
         )
         t0_wall_ns = time.time_ns()
         cfg_path = path.with_suffix(".controller.json")
-        can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
-        if pre is not None:  # its pid first: the link accepts only the controller's socket
-            self.proc = pre.proc
-        self.link, url = self._open_link()
-        # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
-        if pre is not None:
-            argv = pre.argv
-        else:
-            argv = (
-                []
-                if self.external
-                else controller_process.controller_command(
-                    self.controller_spec, url, cfg_path, self.controller_model
-                )
-            )
-        self._runtime = controller_process.is_runtime(argv)
-        if self.key_file is not None and self._runtime:
-            argv += ["--signing-key", str(self.key_file)]
-        if pre is None:
-            cfg = controller_process.config_for(
-                self.sc,
-                control_period_s=self.ctrl_period_us / 1e6,
-                lockstep=self.mode == "lockstep",
-                can=can_bus,
-                contact_offset_m=CONTACT_OFFSET_M,
-            )
-            controller_process.write_config(cfg_path, cfg)
-        self.rec = rec = Recorder(path, t0_wall_ns)
-        self._register(rec)
-        clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
-        log_path = path.with_suffix(".controller.log")
-        run_error: str | None = None
-        wall0 = time.monotonic()
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
         def _interrupt(signum: int, _frame: Any) -> None:
-            raise RunInterrupted(signal.Signals(signum).name)
+            self._signalled = signal.Signals(signum).name  # kept: a library may swallow the exception
+            raise RunInterrupted(self._signalled)
 
-        for s in old:
-            signal.signal(s, _interrupt)
-        if pre is not None:
-            pre.adopt()  # from here on this run stops the controller and keeps its files
+        try:  # the set-up: a Ctrl-C (or an error) here undoes it all, nothing of the run stays
+            if sigint_seen(old[signal.SIGINT]):  # one a library swallowed (startup.SigintLatch)
+                raise Interrupt
+            can_bus = self.can.open()  # bus parameters when a channel is routed over CAN
+            if pre is not None:  # its pid first: the link accepts only the controller's socket
+                self.proc = pre.proc
+            self.link, url = self._open_link()
+            # resolved before the config is written: an unknown controller leaves no stray file (exit 2)
+            if pre is not None:
+                argv = pre.argv
+            else:
+                argv = (
+                    []
+                    if self.external
+                    else controller_process.controller_command(
+                        self.controller_spec, url, cfg_path, self.controller_model
+                    )
+                )
+            self._runtime = controller_process.is_runtime(argv)
+            if self.key_file is not None and self._runtime:
+                argv += ["--signing-key", str(self.key_file)]
+            if pre is None:
+                cfg = controller_process.config_for(
+                    self.sc,
+                    control_period_s=self.ctrl_period_us / 1e6,
+                    lockstep=self.mode == "lockstep",
+                    can=can_bus,
+                    contact_offset_m=CONTACT_OFFSET_M,
+                )
+                controller_process.write_config(cfg_path, cfg)
+            self.rec = rec = Recorder(path, t0_wall_ns)
+            self._register(rec)
+            clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
+            log_path = path.with_suffix(".controller.log")
+            run_error: str | None = None
+            wall0 = time.monotonic()
+            if pre is not None:
+                pre.adopt()  # from here on this run stops the controller and keeps its files
+            for s in old:  # last: the run has begun
+                signal.signal(s, _interrupt)
+        except BaseException as exc:
+            for s, h in old.items():
+                signal.signal(s, h)
+            self._abandon(cfg_path)
+            if isinstance(exc, RunInterrupted) and self._signalled:  # between the handlers: set-up
+                raise Interrupt from None
+            raise
         try:
+            if sigint_seen(old[signal.SIGINT]):  # swallowed since the check above: the run has begun
+                raise RunInterrupted(signal.SIGINT.name)
             # a prestarted controller writes its log already: the file is not opened (truncated) again
             with open(log_path, "wb") if pre is None else contextlib.nullcontext() as logf:
                 env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
@@ -787,6 +805,11 @@ class Runner:
                     run_error = self._loop(clock, t0_wall_ns // 1000)
         except RunInterrupted as exc:
             run_error = f"interrupted by {exc} at t={self.plant.t_us / 1e6:.3f} s"
+        except Exception:
+            if not self._signalled:
+                raise
+            # the signal's exception turned into another by a library (pybind11: a TypeError)
+            run_error = f"interrupted by {self._signalled} at t={self.plant.t_us / 1e6:.3f} s"
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
@@ -795,6 +818,9 @@ class Runner:
             for hook in self.end_hooks:
                 hook(self)
             self._record_histograms()
+        if self._signalled and not (run_error or "").startswith("interrupted"):
+            # a library swallowed the exception and the run went on (its controller had the same Ctrl-C)
+            run_error = f"interrupted by {self._signalled} at t={self.plant.t_us / 1e6:.3f} s"
         # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
         self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
         st = self.link.stats
@@ -822,6 +848,20 @@ class Runner:
             self.startup_heartbeat_s,
             self.startup_first_tick_s,
         )
+
+    def _abandon(self, cfg_path: Path) -> None:
+        """Undo a set-up cut short (a Ctrl-C or an error before the run began): no recording, no config,
+        the link closed; a prestarted controller goes back to its :meth:`~Prestart.release`."""
+        self.can.close(log=self.rec is not None)
+        if self.rec is not None:
+            self.rec.discard()
+            self.rec = None
+        if self.link is not None:
+            self.link.close()
+        if self.prestart is not None:
+            self.prestart.adopted = False
+        else:
+            cfg_path.unlink(missing_ok=True)
 
     def _open_link(self) -> tuple[MavlinkEndpoint | SerialLink, str]:
         """The plant's end of the link, and the URL the controller gets for the other end."""
@@ -923,6 +963,8 @@ class Runner:
             t = plant.t_us
             clock.t_us = t
             if t % self.ctrl_period_us == 0:
+                if self._signalled:  # its exception swallowed by a library (the link's parser guards)
+                    raise RunInterrupted(self._signalled)
                 self._new_tick(t, clock)
             while self._pending and self._pending[0][0] <= t:
                 _, sp = self._pending.pop(0)

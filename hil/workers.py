@@ -246,6 +246,8 @@ def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGXCPU, _over_cpu)
+    from hil.runner import RunInterrupted
+
     zygote = ControllerZygote() if use_zygote and _become_subreaper() else None
     try:
         while True:
@@ -257,7 +259,8 @@ def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
             _limit_cpu(job.cpu_limit_s)
             try:
                 out = execute(job, zygote)
-            except Exception as exc:  # a harness bug must not take the pool down; the run reports it
+            except (Exception, RunInterrupted) as exc:  # a harness bug (or SIGXCPU before the run's
+                # handler) must not take the pool down; the run reports it
                 last = traceback.format_exception_only(exc)[-1].strip()
                 out = SuiteEntry(job.label, job.scenario.name, 1, False, f"run error: {last}")
             finally:

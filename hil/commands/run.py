@@ -205,7 +205,7 @@ def cmd_run(args: argparse.Namespace, console: Console) -> int:
 
     try:
         return _cmd_run(args, console, started)
-    except (KeyboardInterrupt, ImportError) as exc:
+    except (KeyboardInterrupt, Exception) as exc:
         if not interrupted(exc):
             raise
         sys.stderr.write("interrupted\n")

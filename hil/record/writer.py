@@ -224,20 +224,48 @@ class Recorder:
                 signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         except OSError as e:
             raise RecordingError(f"{self.partial_path}: cannot start the writer: {e.strerror or e}") from None
-        assert self._proc.stdin is not None and self._proc.stdout is not None
-        self._fd_out = self._proc.stdin.fileno()
-        self._fd_status = self._proc.stdout.fileno()
-        with contextlib.suppress(OSError):  # 1 MiB of slack for the writer's flush/compress pauses
-            import fcntl
+        try:
+            assert self._proc.stdin is not None and self._proc.stdout is not None
+            self._fd_out = self._proc.stdin.fileno()
+            self._fd_status = self._proc.stdout.fileno()
+            with contextlib.suppress(OSError):  # 1 MiB of slack for the writer's flush/compress pauses
+                import fcntl
 
-            fcntl.fcntl(self._fd_out, _F_SETPIPE_SZ, _MAX_WRITE)
-        os.set_blocking(self._fd_status, False)
-        self._await_ready()
+                fcntl.fcntl(self._fd_out, _F_SETPIPE_SZ, _MAX_WRITE)
+            os.set_blocking(self._fd_status, False)
+            self._await_ready()  # the writer's start-up: a Ctrl-C most often lands here
+        except BaseException:
+            self._end_writer()  # a recorder that failed to start leaves no process and no file
+            raise
         self._wake = _thread.allocate_lock()
         self._wake.acquire()  # locked = no wake-up pending; _kick releases it
         self._sender = threading.Thread(target=self._send_loop, name=f"recorder:{path.name}", daemon=True)
         self._sender.start()
         atexit.register(self.close)
+
+    def _end_writer(self) -> None:
+        """Kill the writer process, close its pipes and remove its file (nothing is kept)."""
+        self._proc.kill()
+        self._proc.wait()
+        for f in (self._proc.stdin, self._proc.stdout):
+            with contextlib.suppress(OSError):
+                if f is not None:
+                    f.close()
+        self.partial_path.unlink(missing_ok=True)
+        self.path.unlink(missing_ok=True)
+
+    def discard(self) -> None:
+        """Abandon the recording of a run that never began (a Ctrl-C during its set-up): the writer is
+        killed and nothing of the file stays; the recorder is closed (idempotent)."""
+        if self._closing:
+            return
+        self._closing = self._blocked = True
+        atexit.unregister(self.close)
+        self._queue.append(_STOP)
+        self._kick()
+        self._sender.join(min(5.0, self._close_timeout_s))  # what was queued goes out, then the kill
+        self._end_writer()
+        self._restore_signal_handlers()
 
     def _await_ready(self) -> None:
         deadline = time.monotonic() + _START_TIMEOUT_S
