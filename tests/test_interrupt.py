@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.startup import SigintLatch
 from tests.conftest import REPO, sigint_default, write_scenario
 
 pytestmark = pytest.mark.scenario
@@ -90,10 +91,26 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
         ("hil.errors", 0.0, 2),  # importing the scenario model
         ("yaml", 0.0, 2),
         ("mujoco", 0.0, 2),  # validating the mission (the plant's geometry)
+        # From here the controller is pre-started (controller_process.prestart) and exits by the same
+        # Ctrl-C. The runner's imports exec() the dataclasses' methods: a KeyboardInterrupt leaving
+        # exec'd code made `python -m` end by SIGINT (-2) after "interrupted" (startup.Interrupt). A
+        # loaded machine delays this reader, not the harness: 2, or 1 once the run has begun.
+        ("hil.links.udp", 0.0, None),  # the controller being spawned
+        ("hil.can_bridge", 0.0, None),  # importing the runner
+        ("hil.runner", 0.0, None),  # building the plant, numpy.random's first import (which swallows one)
         ("hil.runner", 0.5, None),  # the plant being built (2) or the controller starting (1)
         ("t=1.0/", 0.0, 1),  # in the loop
     ],
-    ids=["scenario-import", "yaml", "mission-check", "startup", "running"],
+    ids=[
+        "scenario-import",
+        "yaml",
+        "mission-check",
+        "prestart",
+        "runner-import",
+        "harness",
+        "startup",
+        "running",
+    ],
 )
 def test_ctrl_c_at_any_moment(tmp_path: Path, after: str, then_s: float, rc: int | None) -> None:
     sc = write_scenario(tmp_path / "hover.yaml", duration_s=30)
@@ -109,3 +126,29 @@ def test_ctrl_c_at_any_moment(tmp_path: Path, after: str, then_s: float, rc: int
         assert "FAIL: interrupted by SIGINT" in output, output
         assert recordings, output
         assert not list((tmp_path / "out").glob("*.mcap.partial")), output
+
+
+@pytest.mark.timeout(120)
+def test_a_ctrl_c_a_library_swallowed_still_stops_the_run(tmp_path: Path) -> None:
+    """numpy.random's first import (in the runner's set-up) can swallow the KeyboardInterrupt of a
+    Ctrl-C, and the run then went on to "controller exited (signal 2)": the CLI's latch remembers the
+    signal and the run does not begin (exit 2 in ``hil run``), leaving no file."""
+    from hil.runner import run
+    from hil.scenario import load_scenario
+
+    sc = load_scenario(write_scenario(tmp_path / "hover.yaml", duration_s=1))
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # SIGINT may be ignored (nohup)
+    try:
+        latch = SigintLatch.install()
+        assert latch is not None
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs here
+        except KeyboardInterrupt:
+            pass  # what the library did
+        assert latch.seen
+        with pytest.raises(KeyboardInterrupt):
+            run(sc, tmp_path / "out")
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert not list((tmp_path / "out").glob("*")), list((tmp_path / "out").glob("*"))

@@ -8,13 +8,14 @@ rejection took. The wall time itself is a benchmark figure (docs/results.md), no
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
 
 import pytest
 
-from tests.conftest import REPO, SCENARIOS, hil, write_scenario
+from tests.conftest import REPO, SCENARIOS, hil, sigint_default, write_scenario
 
 #: Packages the scenario model must load without (each costs 0.1-1 s of import on this machine).
 HEAVY = (
@@ -150,3 +151,56 @@ def test_an_import_broken_by_ctrl_c_counts_as_interrupted():
     assert interrupted(caught.value)
     assert interrupted(KeyboardInterrupt())
     assert not interrupted(ImportError("No module named 'mujoco'"))
+
+
+#: A Ctrl-C caught after it left code run by exec() (as dataclasses build their methods at import).
+_EXEC_PROBE = """
+import os, signal, sys
+from hil.startup import SigintLatch, interrupted
+assert SigintLatch.install() is not None
+try:
+    exec("os.kill(os.getpid(), signal.SIGINT)\\nfor _ in range(1000): pass")
+except KeyboardInterrupt as exc:
+    sys.stderr.write("interrupted\\n")
+    sys.exit(2 if interrupted(exc) else 3)
+sys.exit(4)
+"""
+
+
+@pytest.mark.unit
+def test_a_ctrl_c_caught_after_exec_code_keeps_the_exit_code(tmp_path):
+    """CPython 3.11 flags an exact KeyboardInterrupt leaving exec()'d code as unhandled even when it is
+    caught, and ``python -m`` then ends by SIGINT (-2) after printing "interrupted": the CLI's handler
+    raises a subclass, which the flag's test does not match."""
+    (tmp_path / "probe_exec.py").write_text(_EXEC_PROBE)
+    r = subprocess.run(
+        [sys.executable, "-m", "probe_exec"],
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=sigint_default,
+    )
+    assert (r.returncode, r.stderr) == (2, "interrupted\n")
+
+
+@pytest.mark.unit
+def test_any_error_after_a_ctrl_c_counts_as_interrupted():
+    """pybind11 turns a KeyboardInterrupt in an argument conversion into a TypeError naming nothing of
+    it: once the latch has seen a Ctrl-C, any exception is the Ctrl-C's."""
+    import signal
+
+    from hil.startup import SigintLatch, interrupted, sigint_seen
+
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        latch = SigintLatch.install()
+        assert latch is not None and not sigint_seen()
+        assert not interrupted(TypeError("incompatible function arguments"))
+        with pytest.raises(KeyboardInterrupt):
+            latch(signal.SIGINT, None)
+        assert sigint_seen() and interrupted(TypeError("incompatible function arguments"))
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert not sigint_seen()
