@@ -97,7 +97,8 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
         # loaded machine delays this reader, not the harness: 2, or 1 once the run has begun.
         ("hil.links.udp", 0.0, None),  # the controller being spawned
         ("hil.can_bridge", 0.0, None),  # importing the runner
-        ("hil.runner", 0.0, None),  # building the plant, numpy.random's first import (which swallows one)
+        # 50 ms on: amid the px4 and mcap dataclasses (the old code: -2 in 3 of 10 runs with 2 CPU hogs)
+        ("hil.can_bridge", 0.05, None),
         ("hil.runner", 0.5, None),  # the plant being built (2) or the controller starting (1)
         ("t=1.0/", 0.0, 1),  # in the loop
     ],
@@ -107,7 +108,7 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
         "mission-check",
         "prestart",
         "runner-import",
-        "harness",
+        "runner-import-50ms",
         "startup",
         "running",
     ],
