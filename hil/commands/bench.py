@@ -46,6 +46,8 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
             Path(args.out) / "mutants",
             jobs=args.jobs,
             run_cpu_s=args.run_cpu_s,
+            max_runs=args.max_runs,
+            keep=args.keep,
         )
         t = result["total"]
         bad = (
@@ -143,6 +145,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     b.add_argument(
         "--run-cpu-s", type=float, default=600.0, help="mutants: CPU seconds a run may take (more: a hang)"
+    )
+    b.add_argument(
+        "--max-runs",
+        type=int,
+        help="mutants: run at most N of the planned runs not yet in OUT/mutants/runs.jsonl (a slice; "
+        "0: only the totals of the file)",
+    )
+    b.add_argument(
+        "--keep",
+        choices=("all", "failures", "none"),
+        default="failures",
+        help="mutants: recordings kept in OUT/mutants/recordings (failures: all but clean PASSes)",
     )
     b.add_argument("--datagrams", type=int, default=10_000, help="fuzz: datagrams to each of the three ports")
     b.add_argument(
