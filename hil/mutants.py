@@ -159,10 +159,24 @@ class MutantStats:
     run_exit_codes: dict[str, int] = field(default_factory=dict)  # runs by exit code ("0", "1", "2")
     run_cpu_s: list[float] = field(default_factory=list)  # CPU seconds of each run (harness + controller)
     load_wall_s: float = 0.0
+    load_cpu_s: float = 0.0  # CPU seconds of the loads (this process)
     examples: list[str] = field(default_factory=list)  # first tracebacks / hangs / false passes
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+#: the MutantStats fields a scenario's loads add to the total (the run figures come from runs.jsonl)
+_LOAD_FIGURES = (
+    "mutants",
+    "refused",
+    "loaded",
+    "tracebacks",
+    "hangs",
+    "multi_line_errors",
+    "load_wall_s",
+    "load_cpu_s",
+)
 
 
 @dataclass(frozen=True)
@@ -276,7 +290,7 @@ def bench_mutants(
             st = per.setdefault(Path(p).stem, MutantStats())
             group: list[tuple[str, dict[str, Any], Scenario]] = []
             loaded.append(group)
-            t0 = time.monotonic()
+            t0, c0 = time.monotonic(), time.process_time()
             for data in mutants(base, n, seed * 1000 + k):
                 st.mutants += 1
                 signal.setitimer(signal.ITIMER_PROF, load_timeout_s)
@@ -301,6 +315,7 @@ def bench_mutants(
                 if run:
                     group.append((Path(p).name, data, sc))
             st.load_wall_s = time.monotonic() - t0
+            st.load_cpu_s = time.process_time() - c0
     finally:
         signal.signal(signal.SIGPROF, old)
     total = MutantStats()
@@ -317,10 +332,8 @@ def bench_mutants(
         for name, value in asdict(st).items():
             if name == "examples":
                 total.examples.extend(value[: max(0, 10 - len(total.examples))])
-            elif name in ("mutants", "refused", "loaded", "tracebacks", "hangs", "multi_line_errors"):
+            elif name in _LOAD_FIGURES:
                 setattr(total, name, getattr(total, name) + value)
-            elif name == "load_wall_s":
-                total.load_wall_s += value
     result: dict[str, Any] = {
         "n_per_scenario": n,
         "seed": seed,
