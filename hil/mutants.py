@@ -227,8 +227,14 @@ def _plan(
     seen: set[str] = set()
     for name, data, sc in loaded:
         gcs = {"port": 0, "wait_s": 0.0, "max_rtf": None}
-        duration_s = sc.duration_s if run_s is None else min(sc.duration_s, run_s)
-        resolved = {"file": name, "mutant": data, "gcs": gcs, "duration_s": duration_s, "cpu_limit_s": cpu_s}
+        duration_s = float(sc.duration_s if run_s is None else min(sc.duration_s, run_s))
+        resolved = {
+            "file": name,
+            "mutant": data,
+            "gcs": gcs,
+            "duration_s": duration_s,
+            "cpu_limit_s": float(cpu_s),
+        }
         key = run_key(resolved, sc.seed)
         if key in seen:
             continue
