@@ -8,7 +8,6 @@ time at which it crossed.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -254,6 +253,7 @@ class Runner:
         self.loop_wall_s = 0.0
         self.startup_heartbeat_s = math.nan
         self.startup_first_tick_s = math.nan
+        self._spawned = 0.0  # monotonic time the harness spawned the controller (0: not by this run)
         self._last_contact: bool | None = None
         self.proc: subprocess.Popen[bytes] | None = None
         self._runtime = False  # the controller is the shipped runtime (its exit codes are the contract's)
@@ -650,7 +650,7 @@ class Runner:
         """Wait for the controller's first HEARTBEAT; an error string when it never comes (how long the
         controller had, and the last lines it printed)."""
         assert self.link is not None
-        spawned = time.monotonic() if self.prestart is None else self.prestart.spawned
+        spawned = self.prestart.spawned if self.prestart is not None else self._spawned or time.monotonic()
         limit = spawned + self.sc.clock.startup_timeout_s
         while time.monotonic() < limit:
             err = self._controller_alive()
@@ -718,10 +718,23 @@ class Runner:
                 contact_offset_m=CONTACT_OFFSET_M,
             )
             controller_process.write_config(cfg_path, cfg)
-        self.rec = rec = Recorder(path, t0_wall_ns)
-        self._register(rec)
-        clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
         log_path = path.with_suffix(".controller.log")
+        env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
+        if pre is None:
+            # the controller first: its start-up overlaps the recorder's writer process's, which the
+            # recorder waits for (a prestarted controller writes its log already: not truncated again)
+            with open(log_path, "wb") as logf:
+                if not self.external:
+                    self._spawned = time.monotonic()
+                    self.proc = self.spawn(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
+        try:
+            self.rec = rec = Recorder(path, t0_wall_ns)
+            self._register(rec)
+        except BaseException:
+            if pre is None:
+                self._stop_controller()
+            raise
+        clock = Clock(self.mode, self.dt_us, self.sc.clock.deadline_s)  # type: ignore[arg-type]
         run_error: str | None = None
         wall0 = time.monotonic()
         old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -734,57 +747,50 @@ class Runner:
         if pre is not None:
             pre.adopt()  # from here on this run stops the controller and keeps its files
         try:
-            # a prestarted controller writes its log already: the file is not opened (truncated) again
-            with open(log_path, "wb") if pre is None else contextlib.nullcontext() as logf:
-                env = {**os.environ, "HIL_MAVLINK_URL": url, "HIL_CONFIG": str(cfg_path)}
-                if not self.external and pre is None:
-                    self.proc = self.spawn(argv, stdout=logf, stderr=subprocess.STDOUT, env=env)
-                pid = self.proc.pid if self.proc is not None else -1
-                rec.add_metadata(
-                    "run",
-                    {
-                        "scenario": self.sc.name,
-                        "scenario_file": str(self.scenario_path or ""),
-                        "seed": str(self.seed),
-                        "clock": self.mode,
-                        "controller_command": shlex.join(argv) if argv else EXTERNAL,
-                        "controller_pid": str(pid),
-                        "harness_pid": str(os.getpid()),
-                        "plant_port": str(getattr(self.link, "port", "")),
-                        "link": self.link.describe(),
-                        "signing": "on" if self.key is not None else "off",
-                        "can": json.dumps(can_bus),  # null when no channel is routed over CAN
-                        "t0_wall_ns": str(t0_wall_ns),
-                        "versions": _versions(),
-                        "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
-                        "profile": "native" if self.px4 is None else PROFILE_NAME,
-                    },
-                )
-                if self.scenario_path is not None:
-                    rec.add_attachment(
-                        "scenario.yaml", "application/yaml", Path(self.scenario_path).read_bytes()
-                    )
-                rec.add_attachment("model.xml", "application/xml", model_xml(self.world).encode())
-                record_scene(rec, self.sc, self.mission)  # /scene/*, Foxglove layout (hil.scene)
-                self.plant.reset(np.array(self.sc.start.pos), math.radians(self.sc.start.yaw_deg))
-                if self.external:
-                    self.log("info", f"external unit under test on {self.link.describe()}")
-                else:
-                    self.log("info", f"controller: {shlex.join(argv)} (pid {pid}) on {self.link.describe()}")
-                run_error = self._connect(clock, log_path)
-                if run_error is None:
-                    if self.on_start is not None:
-                        self.on_start(
-                            StartInfo(
-                                int(getattr(self.link, "port", 0)),
-                                self.link.remote if isinstance(self.link, MavlinkEndpoint) else None,
-                                pid,
-                                path,
-                                self.gcs.port if self.gcs else None,
-                                can_bus,
-                            )
+            pid = self.proc.pid if self.proc is not None else -1
+            rec.add_metadata(
+                "run",
+                {
+                    "scenario": self.sc.name,
+                    "scenario_file": str(self.scenario_path or ""),
+                    "seed": str(self.seed),
+                    "clock": self.mode,
+                    "controller_command": shlex.join(argv) if argv else EXTERNAL,
+                    "controller_pid": str(pid),
+                    "harness_pid": str(os.getpid()),
+                    "plant_port": str(getattr(self.link, "port", "")),
+                    "link": self.link.describe(),
+                    "signing": "on" if self.key is not None else "off",
+                    "can": json.dumps(can_bus),  # null when no channel is routed over CAN
+                    "t0_wall_ns": str(t0_wall_ns),
+                    "versions": _versions(),
+                    "frames": "world: z up, x towards the surface; wire: NED/FRD; sim time in us",
+                    "profile": "native" if self.px4 is None else PROFILE_NAME,
+                },
+            )
+            if self.scenario_path is not None:
+                rec.add_attachment("scenario.yaml", "application/yaml", Path(self.scenario_path).read_bytes())
+            rec.add_attachment("model.xml", "application/xml", model_xml(self.world).encode())
+            record_scene(rec, self.sc, self.mission)  # /scene/*, Foxglove layout (hil.scene)
+            self.plant.reset(np.array(self.sc.start.pos), math.radians(self.sc.start.yaw_deg))
+            if self.external:
+                self.log("info", f"external unit under test on {self.link.describe()}")
+            else:
+                self.log("info", f"controller: {shlex.join(argv)} (pid {pid}) on {self.link.describe()}")
+            run_error = self._connect(clock, log_path)
+            if run_error is None:
+                if self.on_start is not None:
+                    self.on_start(
+                        StartInfo(
+                            int(getattr(self.link, "port", 0)),
+                            self.link.remote if isinstance(self.link, MavlinkEndpoint) else None,
+                            pid,
+                            path,
+                            self.gcs.port if self.gcs else None,
+                            can_bus,
                         )
-                    run_error = self._loop(clock, t0_wall_ns // 1000)
+                    )
+                run_error = self._loop(clock, t0_wall_ns // 1000)
         except RunInterrupted as exc:
             run_error = f"interrupted by {exc} at t={self.plant.t_us / 1e6:.3f} s"
         finally:

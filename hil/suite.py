@@ -11,10 +11,12 @@ import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hil.runner import RunResult
 from hil.scenario import Scenario
+
+if TYPE_CHECKING:  # the runner (MuJoCo, protobuf, pymavlink) is imported by whoever runs
+    from hil.runner import RunResult
 
 
 @dataclass

@@ -2,8 +2,8 @@
 
 A fresh ``hil run`` pays the interpreter and the harness's imports (MuJoCo, protobuf, pymavlink) before its
 first tick; a suite or a campaign of short runs spends most of its wall time there. :class:`WorkerPool`
-keeps ``jobs`` long-lived processes, forked from a forkserver that has imported :mod:`hil.runner` once,
-and hands each one :class:`Job` at a time over its own pipe. Each run is still :func:`hil.runner.run` in a
+keeps ``jobs`` long-lived processes, each of which imports :mod:`hil.runner` once (beside its controller
+zygote's imports), and hands each one :class:`Job` at a time over its own pipe. Each run is still :func:`hil.runner.run` in a
 process of its own, with its own ports and controller process, so results are the same as ``hil run``'s,
 seed for seed.
 
@@ -21,6 +21,7 @@ and is then stopped.
 from __future__ import annotations
 
 import ctypes
+import importlib
 import json
 import math
 import multiprocessing
@@ -45,7 +46,11 @@ from hil.suite import SuiteEntry
 
 __all__ = ["ControllerZygote", "ForkedController", "Job", "WorkerPool", "execute"]
 
-_PRELOAD = ["hil.runner", "hil.suite", "hil.workers"]
+# The forkserver imports only this module (the scenario model): each worker starts its controller zygote
+# first and then imports the harness, so the two imports run side by side on two cores (the first run of
+# a one-worker pool starts about 0.5 s sooner than after a harness preload followed by the zygote's).
+_PRELOAD = ["hil.workers"]
+_HARNESS = ("hil.runner", "numpy.random")  # numpy.random: first imported by a run's sensor noise
 _STOP_TIMEOUT_S = 10.0  # a worker in a run gets this long to finish its recording after SIGTERM
 
 
@@ -247,6 +252,8 @@ def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGXCPU, _over_cpu)
     zygote = ControllerZygote() if use_zygote and _become_subreaper() else None
+    for name in _HARNESS:
+        importlib.import_module(name)
     try:
         while True:
             try:

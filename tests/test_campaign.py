@@ -143,6 +143,21 @@ def test_sigkill_midway_then_rerun_every_run_exactly_once(tmp_path: Path) -> Non
     assert sorted(r["param.seed"] for r in rows) == list(range(1, 9))
 
 
+@pytest.mark.timeout(600)
+def test_bench_campaign_runs_both_ways_and_reports_the_pool_start(tmp_path: Path) -> None:
+    """``hil bench campaign``: the same seeds as ``hil run`` processes and on a warm pool, both passing;
+    the warm side says when its first result came (the pool's start) and its rate after it."""
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(HOVER_1S))
+    cp = _hil("bench", "campaign", "--scenario", str(tmp_path / "base.yaml"), "--runs", "3", "--json")
+    assert cp.returncode == 0, cp.stderr
+    out = json.loads(cp.stdout)
+    cold, warm = out["hil_run_per_scenario"], out["campaign_warm_workers"]
+    assert cold["passed"] == warm["passed"] == 3, out
+    assert 0 < warm["first_result_s"] < warm["wall_s"], out
+    assert warm["runs_per_min_after_first"] > 0, out
+    assert out["ratio"] == pytest.approx(cold["wall_s"] / warm["wall_s"]), out
+
+
 @pytest.mark.timeout(900)
 def test_report_writes_page_pngs_and_keeps_failures(tmp_path: Path) -> None:
     f = _files(

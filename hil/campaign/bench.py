@@ -69,16 +69,32 @@ def bench_campaign(scenario: Path, runs: int, jobs: int) -> dict[str, Any]:
                 }
             )
         )
+        done: list[float] = []
         t0 = time.monotonic()
-        res = run_campaign(load_campaign(cf), t / "warm", jobs=jobs, keep="none")
+        res = run_campaign(
+            load_campaign(cf),
+            t / "warm",
+            jobs=jobs,
+            keep="none",
+            on_done=lambda _rec: done.append(time.monotonic()),
+        )
         warm_s = time.monotonic() - t0
     warm_pass = res.ran - res.failed
+    # the pool's start (interpreters, imports, the zygotes) is paid once per campaign: what a long
+    # campaign's rate tends to is the rate after the first result
+    steady = 60 * (len(done) - 1) / (done[-1] - done[0]) if len(done) > 1 and done[-1] > done[0] else None
     return {
         "scenario": str(scenario),
         "runs": runs,
         "jobs": jobs,
         "hil_run_per_scenario": {"wall_s": cold_s, "runs_per_min": 60 * runs / cold_s, "passed": cold_pass},
-        "campaign_warm_workers": {"wall_s": warm_s, "runs_per_min": 60 * runs / warm_s, "passed": warm_pass},
+        "campaign_warm_workers": {
+            "wall_s": warm_s,
+            "runs_per_min": 60 * runs / warm_s,
+            "passed": warm_pass,
+            "first_result_s": done[0] - t0 if done else None,
+            "runs_per_min_after_first": steady,
+        },
         "ratio": cold_s / warm_s,
         "loadavg_before": list(load0),
         "loadavg_after": list(os.getloadavg()),
