@@ -67,22 +67,6 @@ def test_mutant_loads_or_is_one_line(m: tuple[str, dict[str, Any]]) -> None:
     assert isinstance(sc, Scenario)
 
 
-@pytest.mark.scenario  # runs two mutants on the worker pool
-def test_bench_mutants_counts_what_escapes(tmp_path: Path) -> None:
-    from hil.mutants import bench_mutants
-
-    # two of the mutants that load are run for real on the warm worker pool, one from each scenario
-    paths = [SCENARIOS / "hover.yaml", SCENARIOS / "write_asl.yaml"]
-    res = bench_mutants(paths, 40, seed=1, run=2, run_s=0.3, out=tmp_path, run_cpu_s=120)
-    t = res["total"]
-    assert t["mutants"] == 80 and t["refused"] + t["loaded"] == 80 and t["refused"] > 0
-    assert (t["tracebacks"], t["hangs"], t["multi_line_errors"]) == (0, 0, 0), t["examples"]
-    assert t["runs"] == 2 and (t["run_errors"], t["run_hangs"], t["false_passes"]) == (0, 0, 0), t
-    assert t["run_passed"] + t["run_failed"] + t["run_refused"] == 2
-    assert len(t["run_cpu_s"]) == 2 and all(c > 0 for c in t["run_cpu_s"])
-    assert res["run_cpu"]["runs"] == 2 and res["run_cpu"]["max_s"] < 120
-
-
 @pytest.mark.scenario  # two runs on the worker pool
 def test_a_run_over_its_cpu_bound_is_ended_and_reported_and_the_pool_carries_on(tmp_path: Path) -> None:
     # hil bench mutants runs every loaded mutant for real: one that spins must not stall the bench

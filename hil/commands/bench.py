@@ -34,8 +34,11 @@ def cmd_bench(args: argparse.Namespace, console: Console) -> int:
 
         result = bench_campaign(Path(args.scenario), args.runs, args.jobs)
     elif args.what == "mutants":
+        from hil.errors import InputError
         from hil.mutants import bench_mutants
 
+        if args.max_runs is not None and args.max_runs < 0:
+            raise InputError(f"--max-runs: must be 0 or more (got {args.max_runs})")
         paths = sorted(Path(args.scenarios).glob("*.yaml"))
         result = bench_mutants(
             paths,
