@@ -251,11 +251,11 @@ def _serve(conn: mpc.Connection, use_zygote: bool) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGXCPU, _over_cpu)
-    from hil.runner import RunInterrupted
-
     zygote = ControllerZygote() if use_zygote and _become_subreaper() else None
     for name in _HARNESS:
         importlib.import_module(name)
+    from hil.runner import RunInterrupted  # imported just above, beside the zygote's start
+
     try:
         while True:
             try:
