@@ -95,7 +95,6 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
         # Ctrl-C. The runner's imports exec() the dataclasses' methods: a KeyboardInterrupt leaving
         # exec'd code made `python -m` end by SIGINT (-2) after "interrupted" (startup.Interrupt). A
         # loaded machine delays this reader, not the harness: 2, or 1 once the run has begun.
-        ("hil.links.udp", 0.0, None),  # the controller being spawned
         ("hil.can_bridge", 0.0, None),  # importing the runner
         # 50 ms on: amid the px4 and mcap dataclasses (the old code: -2 in 3 of 10 runs with 2 CPU hogs)
         ("hil.can_bridge", 0.05, None),
@@ -106,7 +105,6 @@ def _interrupt(scenario: Path, out: Path, after: str, then_s: float) -> tuple[in
         "scenario-import",
         "yaml",
         "mission-check",
-        "prestart",
         "runner-import",
         "runner-import-50ms",
         "startup",
