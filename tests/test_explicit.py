@@ -208,3 +208,16 @@ def test_shipped_tables_kernel_equals_algorithm1() -> None:
                 assert abs(u - u1) <= 1e-12, (sub, mode, x0)  # the same affine law, summed in another order
                 n_in += int(status == 1)
     assert n_in >= 100  # most envelope states lie in some region
+
+
+def test_shipped_table_has_every_partition_complete() -> None:
+    """issue #17 "A complete table": no mode-sequence partition of the shipped file was cut off at its
+    build budget, so the controller never solves a sequence online (n_partial_online stays 0)."""
+    hdr = json.loads(header_path(default_table_path(VehicleModel().N)).read_text())
+    cut = [
+        f"{key} {seq}"
+        for key, t in hdr["tables"].items()
+        for seq, st in zip(t["sequences"], t["stats"], strict=True)
+        if st.get("complete", 1.0) < 0.5
+    ]
+    assert not cut, cut

@@ -64,6 +64,9 @@ def test_dock_wall_first_touch_does_not_lift_off(tmp_path: Path, controller: str
     """
     res, m = _run("dock_wall", tmp_path, controller, seed)
     assert res.verdict.passed, res.verdict.reason
+    if controller == "hybrid-explicit":  # the complete table: no step falls back to an online solve
+        internal = read_json(res.recording, "/ctrl/internal")
+        assert len(internal) > 500 and all(msg["n_partial_online"] == 0.0 for _, msg in internal)
     truth = [msg for _, msg in read_json(res.recording, "/sim/truth/state")]
     touch = np.array([max(msg["touch_n"]) for msg in truth])
     x_pad = np.array([msg["x_surface"] for msg in truth])

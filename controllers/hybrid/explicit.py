@@ -820,6 +820,7 @@ class HybridExplicit(HybridOnline):
             out.internals[f"n_out_of_domain_{s}"] = float(self.explicit[s].n_out_of_domain)
             out.internals[f"n_partial_online_{s}"] = float(self.explicit[s].n_partial_online)
         out.internals["region_lon"] = float(self.explicit["lon"].last_region)
+        out.internals["n_partial_online"] = float(sum(e.n_partial_online for e in self.explicit.values()))
         return out
 
 

@@ -174,6 +174,12 @@ INTERNALS: tuple[InternalField, ...] = (
     InternalField("feasible_lon", "0/1", "longitudinal subsystem feasible"),
     InternalField("feasible_lat", "0/1", "lateral subsystem feasible"),
     InternalField("feasible_alt", "0/1", "altitude subsystem feasible"),
+    InternalField(
+        "n_partial_online",
+        "count",
+        "explicit law: steps so far on which a partition cut off at its build budget was solved online"
+        " (0 with a complete table)",
+    ),
 )
 #: DEBUG_FLOAT_ARRAY "CTRL" layout: index -> field; unknown internals are dropped, missing ones are NaN
 INTERNAL_FIELDS: tuple[str, ...] = tuple(f.name for f in INTERNALS)
