@@ -267,6 +267,7 @@ class AttackReport:
     controller_rejected_frames: int = 0  # the last /ctrl/internal rejected_frames
     controller_ticks: int = 0  # /ctrl/internal frames recorded (one per answered tick)
     gcs_frames: int = 0  # gcs->plant frames recorded on /bus/mavlink/raw
+    gcs_kinds: int = 0  # distinct kinds among them (message types, and bad frames as one)
     gcs_bad_frames: int = 0
     gcs_acks: dict[str, int] = field(default_factory=dict)  # COMMAND_ACK results recorded
     gcs_unrecorded: int = 0  # GCS frames (and answers) past the recording bound (hil.gcs), counted only
@@ -383,10 +384,13 @@ def fuzz_run(
     if rows:
         rep.controller_rejected_frames = int(rows[-1].get("rejected_frames", 0))
     raw = topic("/bus/mavlink/raw")
+    kinds: set[str] = set()
     for m in raw.json() if raw is not None else []:
         if m["direction"] == "gcs->plant":
             rep.gcs_frames += 1
             rep.gcs_bad_frames += not m["ok"]
+            kinds.add(m["msg"] if m["ok"] else "bad")
+    rep.gcs_kinds = len(kinds)
     acks = topic("/bus/mavlink/COMMAND_ACK")
     for m in acks.json() if acks is not None else []:
         name = mavlink2.enums["MAV_RESULT"][int(m["result"])].name

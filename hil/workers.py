@@ -42,6 +42,7 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from hil.scenario import Scenario
+from hil.startup import Interrupt, sigint_seen
 from hil.suite import SuiteEntry
 
 __all__ = ["ControllerZygote", "ForkedController", "Job", "WorkerPool", "execute"]
@@ -344,7 +345,11 @@ class WorkerPool:
             for w in self._workers:
                 if w.job is not None:
                     waitables += [w.conn, w.proc.sentinel]
-            ready = set(mpc.wait(waitables))
+            # a timeout, to look at the CLI's latch: a Ctrl-C whose exception a library swallowed (an
+            # import while a result is unpickled) still ends the pool
+            ready = set(mpc.wait(waitables, timeout=0.25))
+            if sigint_seen():
+                raise Interrupt
             for i, w in enumerate(self._workers):
                 if w.job is None or not (w.conn in ready or w.proc.sentinel in ready):
                     continue

@@ -55,8 +55,9 @@ def test_every_port_attacked_the_harness_and_controller_survive_and_the_run_pass
     assert run["controller_rejected_frames"] > 0
     # issue 19: the GCS port (open to anyone) recorded every stranger's frame: 2 -> 22.5 MB. Now the
     # first RECORD_FIRST per source and kind (then 1 per sim s), the rest counted beside the verdict
-    kinds = 11  # the message types the mixes send, and "bad"
-    assert 0 < run["gcs_frames"] <= kinds * (RECORD_FIRST + 2) and run["gcs_unrecorded"] > 0
+    # per kind recorded: the message types the mix sends, "bad", and any other type that random bytes
+    # happen to form (which datagrams the flood's kernel drops decides that)
+    assert 0 < run["gcs_frames"] <= run["gcs_kinds"] * (RECORD_FIRST + 2) and run["gcs_unrecorded"] > 0
     assert run["recording_bytes"] < 3 * _run(bench, None)["recording_bytes"]
     assert run["link_drops"] == 0
 
