@@ -42,14 +42,13 @@ from types import FrameType, TracebackType
 from typing import Any
 
 from hil.scenario import Scenario
-from hil.startup import Interrupt, sigint_seen
 from hil.suite import SuiteEntry
 
 __all__ = ["ControllerZygote", "ForkedController", "Job", "WorkerPool", "execute"]
 
 # The forkserver imports only this module (the scenario model): each worker starts its controller zygote
-# first and then imports the harness, so the two imports run side by side on two cores (the first run of
-# a one-worker pool starts about 0.5 s sooner than after a harness preload followed by the zygote's).
+# first and then imports the harness, so the two imports run side by side on two cores (a harness
+# preload came before the worker, and so before its zygote's imports).
 _PRELOAD = ["hil.workers"]
 _HARNESS = ("hil.runner", "numpy.random")  # numpy.random: first imported by a run's sensor noise
 _STOP_TIMEOUT_S = 10.0  # a worker in a run gets this long to finish its recording after SIGTERM
@@ -345,11 +344,7 @@ class WorkerPool:
             for w in self._workers:
                 if w.job is not None:
                     waitables += [w.conn, w.proc.sentinel]
-            # a timeout, to look at the CLI's latch: a Ctrl-C whose exception a library swallowed (an
-            # import while a result is unpickled) still ends the pool
-            ready = set(mpc.wait(waitables, timeout=0.25))
-            if sigint_seen():
-                raise Interrupt
+            ready = set(mpc.wait(waitables))
             for i, w in enumerate(self._workers):
                 if w.job is None or not (w.conn in ready or w.proc.sentinel in ready):
                     continue

@@ -15,7 +15,7 @@ import yaml
 from hil.runner import run
 from hil.scenario import parse_scenario
 from hil.workers import Job, WorkerPool
-from tests.conftest import HOVER_1S
+from tests.conftest import HOVER_1S, sigint_default
 
 
 def _measured(checks: list[dict]) -> list[tuple[str, float, bool]]:
@@ -98,6 +98,7 @@ def test_jobs_interrupted_ends_clean(tmp_path: Path, sig: signal.Signals) -> Non
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=sigint_default,  # as a terminal's foreground job: a background pytest ignores SIGINT
     )
     # wait until both workers are inside a run (each run's recording is open), then signal
     deadline = time.monotonic() + 240
