@@ -805,12 +805,12 @@ class Runner:
                     )
                 run_error = self._loop(clock, t0_wall_ns // 1000)
         except RunInterrupted as exc:
-            run_error = f"interrupted by {exc} at t={self.plant.t_us / 1e6:.3f} s"
+            run_error = self._interrupted(str(exc))
         except Exception:
             if not self._signalled:
                 raise
             # the signal's exception turned into another by a library (pybind11: a TypeError)
-            run_error = f"interrupted by {self._signalled} at t={self.plant.t_us / 1e6:.3f} s"
+            run_error = self._interrupted(self._signalled)
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
@@ -821,7 +821,7 @@ class Runner:
             self._record_histograms()
         if self._signalled and not (run_error or "").startswith("interrupted"):
             # a library swallowed the exception and the run went on (its controller had the same Ctrl-C)
-            run_error = f"interrupted by {self._signalled} at t={self.plant.t_us / 1e6:.3f} s"
+            run_error = self._interrupted(self._signalled)
         # px4-offboard: a miss is the app's setpoint stream falling below PX4's 2 Hz while in offboard.
         self.trace.deadline_misses = clock.stats.misses + (self.px4.stream_gaps if self.px4 else 0)
         st = self.link.stats
@@ -849,6 +849,10 @@ class Runner:
             self.startup_heartbeat_s,
             self.startup_first_tick_s,
         )
+
+    def _interrupted(self, signal_name: str) -> str:
+        """The run error of a run a signal (SIGINT, SIGTERM, SIGXCPU) ended, at the sim time it came."""
+        return f"interrupted by {signal_name} at t={self.plant.t_us / 1e6:.3f} s"
 
     def _abandon(self, cfg_path: Path) -> None:
         """Undo a set-up cut short (a Ctrl-C or an error before the run began): the controller stopped,
